@@ -1,0 +1,28 @@
+"""Exception types of fe2-dolfinx (standard library only).
+
+Messages follow the pattern "expected X, got Y" and name the offending value.
+"""
+
+
+class FE2Error(Exception):
+    """Base class of all fe2-dolfinx errors."""
+
+
+class InputError(FE2Error, ValueError):
+    """Bad user input: an option, a scene key, a value out of range."""
+
+
+class NetworkFormatError(InputError):
+    """A network file that cannot be read or is malformed."""
+
+
+class SceneError(InputError):
+    """A scene file with an unknown key or a bad value."""
+
+
+class MicroFailure(FE2Error):
+    """A micro model failed at one or more points (raised only outside PETSc callbacks)."""
+
+
+class LoadStepError(FE2Error):
+    """The load-step cut-back budget is spent; the last converged state was written."""

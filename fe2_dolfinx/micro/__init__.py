@@ -1,0 +1,1 @@
+"""The micro side: fibril networks, laws, equilibrium, averaging. numpy/scipy only."""

@@ -1,0 +1,193 @@
+"""The micro-model contract: the one narrow protocol between the macro solver and any micro model.
+
+Everything the macro side (:mod:`fe2_dolfinx.macro`) knows about a micro model is written here.
+A micro model maps the local macro kinematics at many Gauss points to averaged stresses, the
+body-force term Q, their derivatives and a trial state. The contract:
+
+* **Batch-first.** One call evaluates ``n`` points; arrays are point-major (leading axis ``n``).
+* **Pure.** ``evaluate`` mutates nothing it is given (not ``kin``, not ``state``); it returns a new
+  trial state. The caller (the macro coupler) decides whether to commit it (keep it for the next
+  load step) or roll back (keep the old one).
+* **Failures reported, not raised.** A point whose micro problem does not converge gets
+  ``converged[p] = False``; its outputs are still finite arrays of the right shape (their values
+  are meaningless). ``evaluate`` raises only for programming errors (wrong shapes).
+* **Ask only for what you need.** :class:`Want` says whether tangents, Q, and the diagnostic
+  extras (orientation tensor, birefringence proxies) are needed; fields not asked for are ``None``.
+
+Index conventions (see ``docs/theory.md``): ``F[p, i, J] = dx_i/dX_J``; ``P[p, i, J]`` first
+Piola stress, force index first (``P N`` is the traction on a reference face of normal ``N``);
+``H[p, i, J, K] = d^2 u_i / dX_J dX_K`` (symmetric in J, K); ``dPdF[p, i, J, k, L] = dP_iJ/dF_kL``;
+``dPdH[p, i, J, k, L, M] = dP_iJ/dH_kLM`` (with H_kLM and H_kML varied together, i.e. the
+derivative along symmetric perturbations, stored symmetrised in L, M);
+``Q[p, i]`` the averaging body-force term in the macro balance ``Div P - Q = 0``.
+
+Units: P in force per length (2-D membrane stress, force unit of the fibril law per macro length
+unit), Q in force per area, H in 1/length (macro length unit).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Want", "Kinematics", "MicroResponse", "MicroModel", "ArrayState"]
+
+
+@dataclass(frozen=True)
+class Want:
+    """What the caller needs from one :meth:`MicroModel.evaluate` call.
+
+    Attributes:
+        tangent: compute dP/dF (and dQ/dF, dP/dH, dQ/dH where Q / H are in play).
+        Q: compute the body-force term Q (needs the model's averaging length).
+        extras: compute diagnostic extras (orientation tensor, birefringence proxies, Cauchy
+            stress); costs little but is not needed inside Newton iterations.
+    """
+
+    tangent: bool = True
+    Q: bool = False
+    extras: bool = False
+
+
+STRESS_ONLY = Want(tangent=False, Q=False, extras=False)
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Local macro kinematics at ``n`` points.
+
+    Attributes:
+        F: (n, 2, 2) deformation gradient, ``F[p, i, J] = dx_i / dX_J``.
+        H: optional (n, 2, 2, 2) second gradient of the macro displacement,
+            ``H[p, i, J, K] = d^2 u_i / dX_J dX_K`` in 1/length (for bilinear quads the
+            element's bilinear mode). ``None``: the RVE boundary follows F only (affine drive).
+    """
+
+    F: np.ndarray
+    H: np.ndarray | None = None
+
+    def __post_init__(self):
+        F = np.asarray(self.F, dtype=float)
+        if F.ndim != 3 or F.shape[1:] != (2, 2):
+            raise ValueError(f"Kinematics.F: expected shape (n, 2, 2), got {F.shape}")
+        object.__setattr__(self, "F", F)
+        if self.H is not None:
+            H = np.asarray(self.H, dtype=float)
+            if H.shape != (F.shape[0], 2, 2, 2):
+                raise ValueError(
+                    f"Kinematics.H: expected shape ({F.shape[0]}, 2, 2, 2), got {H.shape}")
+            object.__setattr__(self, "H", H)
+
+    @property
+    def n(self) -> int:
+        """Number of points."""
+        return self.F.shape[0]
+
+    def take(self, idx) -> "Kinematics":
+        """The kinematics of a subset of points (index array or boolean mask)."""
+        return Kinematics(self.F[idx], None if self.H is None else self.H[idx])
+
+
+@dataclass(frozen=True)
+class ArrayState:
+    """A point-major bundle of named arrays: the generic micro state.
+
+    Every array has the number of points as its leading axis. Models that keep no history use
+    an empty bundle with ``n`` set.
+    """
+
+    n: int
+    arrays: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for k, a in self.arrays.items():
+            if a.shape[0] != self.n:
+                raise ValueError(f"ArrayState[{k!r}]: expected leading axis {self.n}, "
+                                 f"got shape {a.shape}")
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.arrays[key]
+
+    def take(self, idx) -> "ArrayState":
+        """A new state holding the selected points (copies)."""
+        idx = np.asarray(idx)
+        n = int(idx.sum()) if idx.dtype == bool else len(idx)
+        return ArrayState(n, {k: a[idx].copy() for k, a in self.arrays.items()})
+
+    def replaced(self, idx, other: "ArrayState") -> "ArrayState":
+        """A new state equal to this one with the points ``idx`` taken from ``other``."""
+        out = {k: a.copy() for k, a in self.arrays.items()}
+        for k in out:
+            out[k][idx] = other.arrays[k]
+        return ArrayState(self.n, out)
+
+    @property
+    def nbytes(self) -> int:
+        """Total bytes held."""
+        return int(sum(a.nbytes for a in self.arrays.values()))
+
+
+@dataclass
+class MicroResponse:
+    """What a micro model returns for ``n`` points (fields not asked for are ``None``).
+
+    Attributes:
+        P: (n, 2, 2) first Piola stress.
+        state: the trial state after this evaluation (commit or discard it).
+        converged: (n,) bool, whether each point's micro problem converged.
+        iterations: (n,) int, micro iterations used per point (0 for closed-form models).
+        residual: (n,) float, final scaled micro residual per point (0 for closed-form models).
+        dPdF: (n, 2, 2, 2, 2) or None.
+        Q: (n, 2) or None.
+        dQdF: (n, 2, 2, 2) or None, ``dQdF[p, i, k, L] = dQ_i / dF_kL``.
+        dPdH: (n, 2, 2, 2, 2, 2) or None.
+        dQdH: (n, 2, 2, 2, 2) or None, ``dQdH[p, i, k, L, M] = dQ_i / dH_kLM``.
+        stable: (n,) bool or None, whether the equilibrium found is stable (where the model
+            can tell and it was asked for); None if not assessed.
+        extras: dict of point-major diagnostic arrays (for example ``"Omega"`` (n, 2, 2),
+            ``"gamma"``, ``"gamma_xx"``, ``"gamma_yy"``, ``"phi"`` (n,), ``"cauchy"`` (n, 2, 2)).
+        info: dict of scalars about the call (timings, counts) for logging and provenance.
+    """
+
+    P: np.ndarray
+    state: Any
+    converged: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    dPdF: np.ndarray | None = None
+    Q: np.ndarray | None = None
+    dQdF: np.ndarray | None = None
+    dPdH: np.ndarray | None = None
+    dQdH: np.ndarray | None = None
+    stable: np.ndarray | None = None
+    extras: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.P.shape[0]
+
+
+@runtime_checkable
+class MicroModel(Protocol):
+    """A batch-first, pure micro model.
+
+    Implementers: return arrays of the documented shapes; never mutate the inputs; report failed
+    points through ``converged`` (never raise for a hard point); honour ``want`` (skip work not
+    asked for and return ``None`` there). ``supports_Q`` / ``supports_H`` say whether the model
+    can use the second gradient H and produce Q; a model that cannot must ignore ``kin.H`` and
+    return ``Q = 0`` when asked.
+    """
+
+    name: str
+    supports_Q: bool
+    supports_H: bool
+
+    def initial_state(self, n_points: int) -> Any:
+        """The state of ``n_points`` undeformed points."""
+        ...
+
+    def evaluate(self, kin: Kinematics, state: Any, want: Want = Want()) -> MicroResponse:
+        """Evaluate all points of ``kin`` from ``state``. Pure; not collective."""
+        ...
