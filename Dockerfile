@@ -1,0 +1,27 @@
+# fe2-dolfinx on Debian 12 (bookworm) with Debian's dolfinx 0.5.2 stack.
+#
+#   podman build -t fe2-dolfinx .      (or docker build; see README "Container")
+#   podman run --rm fe2-dolfinx        runs the main job (scripts/demo.sh, the same as `make demo`)
+#
+# Everything comes from apt; the project itself is installed with pip without network.
+FROM debian:bookworm
+
+# The apt packages: one list, in scripts/bootstrap.sh (the same script `make` runs).
+COPY scripts/bootstrap.sh /tmp/bootstrap.sh
+RUN bash /tmp/bootstrap.sh --system-only \
+    && apt-get clean && rm -rf /var/lib/apt/lists/* /tmp/bootstrap.sh
+
+ENV OMPI_ALLOW_RUN_AS_ROOT=1 \
+    OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 \
+    OMPI_MCA_rmaps_base_oversubscribe=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PYTHONDONTWRITEBYTECODE=1
+
+COPY . /opt/fe2-dolfinx
+RUN python3 -m pip install --break-system-packages --no-deps --no-build-isolation --no-index /opt/fe2-dolfinx \
+    && rm -rf /opt/fe2-dolfinx/build /opt/fe2-dolfinx/*.egg-info \
+    && fe2 --version
+
+# Outputs (out/) land in the working directory; mount a volume here to keep them.
+WORKDIR /work
+CMD ["bash", "/opt/fe2-dolfinx/scripts/demo.sh"]
