@@ -154,6 +154,17 @@ class Network:
         N[xb[:, 1] >= 1 - tol, 1] += 1.0
         return N / np.linalg.norm(N, axis=1, keepdims=True)
 
+    def segment_angles(self) -> np.ndarray:
+        """(m,) reference segment angles from the x axis in radians, in [0, π) (axial)."""
+        d = self.nodes[self.segments[:, 1]] - self.nodes[self.segments[:, 0]]
+        return np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
+
+    def with_meta(self, **updates) -> "Network":
+        """A copy (sharing the read-only arrays) whose meta is this meta updated with ``updates``."""
+        meta = dict(self.meta)
+        meta.update(updates)
+        return Network(self.nodes, self.segments, self.boundary, self.fibril, meta)
+
     def summary(self) -> str:
         return (f"{self.n_nodes} nodes, {self.n_segments} segments, {len(self.boundary)} boundary "
                 f"nodes, total length {self.total_length:.4g}")
