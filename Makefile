@@ -1,0 +1,66 @@
+# fe2-dolfinx: the two set-up commands (see README.md). Both install what is missing first.
+#   make demo        the main job (DEMO_CMD)
+#   make test        the tests: serial, then under mpirun -n 2
+# Also: make setup | doctor | test-serial | test-mpi | test-slow | clean
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+VENV   := .venv
+PYTHON := $(VENV)/bin/python
+NP     ?= 2
+MPIRUN ?= mpirun -n $(NP)
+# The main job. The lead replaces this with a real FE² scene later.
+DEMO_CMD ?= bash scripts/demo.sh
+PYTEST_ARGS ?=
+# The MPI stage runs these folders (those that exist) with -m "$(MPI_MARKERS)".
+MPI_TEST_DIRS := $(wildcard tests/macro tests/demos)
+MPI_MARKERS   ?= mpi and not slow
+
+# mpirun refuses to start as root without these.
+export OMPI_ALLOW_RUN_AS_ROOT := 1
+export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
+export FE2_PYTHON := $(abspath $(PYTHON))
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: help setup demo doctor test test-serial test-mpi test-slow clean
+
+help:
+	@sed -n '1,4p' Makefile | sed 's/^# \{0,1\}//'
+
+setup:
+	@bash scripts/bootstrap.sh
+
+demo: setup
+	$(DEMO_CMD)
+
+doctor: setup
+	$(PYTHON) -m fe2_dolfinx.cli doctor
+
+test: setup
+	@$(MAKE) --no-print-directory test-serial
+	@$(MAKE) --no-print-directory test-mpi
+	@echo "make test: all stages passed"
+
+test-serial:
+	$(PYTHON) -m pytest $(PYTEST_ARGS)
+
+# pytest exit code 5 = no tests collected: accepted here only, while no mpi tests exist yet.
+test-mpi:
+	@set +e; \
+	echo "$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m \"$(MPI_MARKERS)\" -p no:cacheprovider -q"; \
+	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "$(MPI_MARKERS)" -p no:cacheprovider -q $(PYTEST_ARGS); \
+	rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-mpi: no tests marked mpi were collected (none exist yet): stage passes"; exit 0; fi; \
+	exit $$rc
+
+test-slow: setup
+	$(PYTHON) -m pytest -m slow $(PYTEST_ARGS)
+	@set +e; \
+	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "mpi and slow" -p no:cacheprovider -q $(PYTEST_ARGS); \
+	rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-slow: no slow mpi tests collected: stage passes"; exit 0; fi; \
+	exit $$rc
+
+clean:
+	rm -rf out out_* build *.egg-info .pytest_cache
