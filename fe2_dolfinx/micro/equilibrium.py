@@ -1,0 +1,615 @@
+"""Network equilibrium: batched sparse assembly, damped Newton, condensed sensitivities.
+
+Many RVE instances (one per Gauss point) share one network topology. All per-point work is
+vectorised over points: local element vectors/matrices are computed as dense arrays of shape
+``(n_points, n_elements, ...)`` and summed into the global residual and the sparse Jacobian by
+precomputed sparse summation operators. Linear systems of all active points are solved together
+as one block-diagonal sparse matrix (one SuperLU factorisation per Newton iteration).
+
+Conventions (see ``docs/theory.md``):
+
+* ``x`` (n_points, n_nodes, 2) current node positions in RVE units; dof ``2*node + c``.
+* ``g(x)`` (n_points, 2 n_nodes) the *internal force vector*: ``g = ∂E/∂x`` for energy-based parts;
+  the force that the network exerts on node a is ``−g_a``. Equilibrium: ``g_a = 0`` at free nodes.
+  The external force holding a boundary node is ``f_b = g_b``.
+* ``K = ∂g/∂x``; symmetric for the energy-based angular spring, non-symmetric for the paper's
+  chord force (eq. 16), which is not derived from an energy.
+
+Pure numpy/scipy; never imports dolfinx, petsc4py or mpi4py.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..errors import InputError
+from .laws import AngularSpring, ExponentialLaw
+from .network import Network
+
+log = logging.getLogger(__name__)
+
+__all__ = ["NetworkTopology", "NetworkMechanics", "NewtonOptions", "EquilibriumResult",
+           "solve_equilibrium", "condense", "TWO_PI"]
+
+TWO_PI = 2.0 * np.pi
+_R = np.array([[0.0, -1.0], [1.0, 0.0]])  # rotation by +90°
+
+
+def _angle_ccw(a, b):
+    """Counter-clockwise angle from vector a to b, in [0, 2π). Shapes (..., 2)."""
+    th = np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+                    a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1])
+    return np.where(th < 0, th + TWO_PI, th)
+
+
+class NetworkTopology:
+    """Index arrays and sparse summation operators of one network (shared by all points).
+
+    Angular pairs: at every node of degree ≥ 2 the incident segments are sorted by reference
+    angle; each pair of angular neighbours (m, n), n counter-clockwise after m, forms a triple
+    (o, m, n) with reference angle θ0 ∈ (0, 2π). At degree-2 nodes only the pair with θ0 < π
+    is kept (the other is the same constraint and would double the stiffness).
+
+    Args:
+        net: the network.
+        rotation: "chord" (paper eq. 16) or "energy" (angular spring from an energy);
+            "none" drops angular pairs altogether.
+    """
+
+    def __init__(self, net: Network, rotation: str = "chord"):
+        if rotation not in ("chord", "energy", "none"):
+            raise InputError(f"rotation: expected 'chord', 'energy' or 'none', got {rotation!r}")
+        self.net = net
+        self.rotation = rotation
+        N = net.n_nodes
+        self.n_nodes = N
+        self.ndof = 2 * N
+        self.seg = net.segments
+        self.L0 = net.lengths0
+        self.bnodes = net.boundary
+        # free nodes: interior nodes carrying at least one segment (isolated nodes stay put)
+        self.fnodes = net.interior[net.degree[net.interior] > 0]
+        self.nb, self.nf_nodes = len(self.bnodes), len(self.fnodes)
+        self.bdofs = np.stack([2 * self.bnodes, 2 * self.bnodes + 1], 1).ravel()
+        self.fdofs = np.stack([2 * self.fnodes, 2 * self.fnodes + 1], 1).ravel()
+        self.nf = len(self.fdofs)
+        self.triples, self.theta0 = self._angular_triples() if rotation != "none" else (
+            np.zeros((0, 3), np.int64), np.zeros(0))
+        self._build_patterns()
+
+    # ---------------------------------------------------------------- angular pairs
+    def _angular_triples(self):
+        X = self.net.nodes
+        s = self.seg
+        # incidence list: (node, other end)
+        ends = np.concatenate([s, s[:, ::-1]])
+        node, other = ends[:, 0], ends[:, 1]
+        d = X[other] - X[node]
+        ang = np.arctan2(d[:, 1], d[:, 0])
+        order = np.lexsort((other, ang, node))  # deterministic: by node, then angle, then id
+        node, other, ang = node[order], other[order], ang[order]
+        deg = np.bincount(node, minlength=self.n_nodes)
+        start = np.concatenate([[0], np.cumsum(deg)[:-1]])
+        rank = np.arange(len(node)) - start[node]
+        nxt = start[node] + (rank + 1) % deg[node]  # ccw neighbour (wraps around)
+        o, m, n = node, other, other[nxt]
+        keep = deg[node] >= 2
+        th0 = np.mod(ang[nxt] - ang, TWO_PI)
+        th0 = np.where(th0 <= 0, th0 + TWO_PI, th0)
+        # degree-2: keep only the pair with the smaller angle (one constraint)
+        deg2 = deg[node] == 2
+        keep &= ~(deg2 & ((th0 > np.pi) | ((th0 == np.pi) & (rank == 1))))
+        tri = np.stack([o, m, n], 1)[keep]
+        return tri.astype(np.int64), th0[keep]
+
+    # ------------------------------------------------------------- sparse patterns
+    def _build_patterns(self):
+        s, t = self.seg, self.triples
+        sd = np.concatenate([2 * s[:, :1], 2 * s[:, :1] + 1, 2 * s[:, 1:], 2 * s[:, 1:] + 1], 1)
+        td = np.concatenate([2 * t[:, 0:1], 2 * t[:, 0:1] + 1, 2 * t[:, 1:2], 2 * t[:, 1:2] + 1,
+                             2 * t[:, 2:3], 2 * t[:, 2:3] + 1], 1) if len(t) else np.zeros((0, 6), np.int64)
+        self.seg_dofs, self.tri_dofs = sd, td  # (m, 4), (t, 6)
+        # residual summation: local vector entries -> global dofs
+        vec_rows = np.concatenate([sd.ravel(), td.ravel()])
+        self.n_loc_vec = len(vec_rows)
+        self.S_vec = sp.csr_matrix((np.ones(len(vec_rows)), (vec_rows, np.arange(len(vec_rows)))),
+                                   shape=(self.ndof, len(vec_rows)))
+        # matrix COO pattern
+        rows = np.concatenate([np.repeat(sd, 4, axis=1).ravel(), np.repeat(td, 6, axis=1).ravel()])
+        cols = np.concatenate([np.tile(sd, (1, 4)).ravel(), np.tile(td, (1, 6)).ravel()])
+        self.n_loc_mat = len(rows)
+        # map global dof -> (is_free, index within block)
+        is_free = np.zeros(self.ndof, bool)
+        is_free[self.fdofs] = True
+        loc = np.empty(self.ndof, np.int64)
+        loc[self.fdofs] = np.arange(self.nf)
+        loc[self.bdofs] = np.arange(len(self.bdofs))
+        self.is_free, self.loc = is_free, loc
+        self.blocks = {}
+        for name, rf, cf in (("ii", True, True), ("ib", True, False), ("bi", False, True),
+                             ("bb", False, False)):
+            sel = np.flatnonzero((is_free[rows] == rf) & (is_free[cols] == cf))
+            r, c = loc[rows[sel]], loc[cols[sel]]
+            nr = self.nf if rf else len(self.bdofs)
+            nc = self.nf if cf else len(self.bdofs)
+            key = r * nc + c
+            uk, inv = np.unique(key, return_inverse=True)
+            S = sp.csr_matrix((np.ones(len(sel)), (inv, sel)), shape=(len(uk), self.n_loc_mat))
+            indptr = np.searchsorted(uk // nc, np.arange(nr + 1)) if nc else np.zeros(nr + 1, np.int64)
+            self.blocks[name] = dict(S=S, indices=(uk % nc).astype(np.int32) if nc else uk.astype(np.int32),
+                                     indptr=indptr.astype(np.int64), shape=(nr, nc))
+        # diagonal positions of the ii block (for regularisation)
+        b = self.blocks["ii"]
+        diag = np.empty(self.nf, np.int64)
+        rows_ii = np.repeat(np.arange(self.nf), np.diff(b["indptr"]))
+        hit = np.flatnonzero(rows_ii == b["indices"])
+        diag[rows_ii[hit]] = hit
+        self.diag_ii = diag
+
+    # --------------------------------------------------------------------- helpers
+    def block_matrix(self, name: str, vals: np.ndarray) -> sp.csr_matrix:
+        """Block ``name`` of one point as a CSR matrix from its data array (nnz,)."""
+        b = self.blocks[name]
+        return sp.csr_matrix((vals, b["indices"], b["indptr"]), shape=b["shape"])
+
+    def block_diag(self, vals: np.ndarray, name: str = "ii", fmt: str = "csc"):
+        """Block-diagonal matrix of many points from their (n, nnz) data of block ``name``."""
+        b = self.blocks[name]
+        n, nnz = vals.shape
+        nr, nc = b["shape"]
+        indptr = (b["indptr"][None, :-1] + nnz * np.arange(n)[:, None]).ravel()
+        indptr = np.concatenate([indptr, [n * nnz]])
+        indices = (b["indices"][None, :].astype(np.int64) + nc * np.arange(n)[:, None]).ravel()
+        A = sp.csr_matrix((vals.ravel(), indices, indptr), shape=(n * nr, n * nc))
+        return A.tocsc() if fmt == "csc" else A
+
+    @property
+    def nbytes_pattern(self) -> int:
+        return int(sum(b["S"].data.nbytes + b["S"].indices.nbytes + b["S"].indptr.nbytes
+                       for b in self.blocks.values()) + self.S_vec.data.nbytes * 3)
+
+
+@dataclass(frozen=True)
+class NetworkMechanics:
+    """Forces and stiffness of a network with given laws (vectorised over points).
+
+    Attributes:
+        topo: the topology.
+        law: segment force law (``force(lam, cap) -> (f, df/dλ)``).
+        angular: angular law (``moment(theta, theta0) -> (m, dm/dθ)``), or None for none.
+        chord_sign_width: width (rad) of the smoothed sign g of the chord force around θ = π
+            (0: the paper's sharp sign).
+    """
+
+    topo: NetworkTopology
+    law: object = field(default_factory=ExponentialLaw)
+    angular: object = field(default_factory=AngularSpring)
+    chord_sign_width: float = 0.05
+
+    @property
+    def force_scale(self) -> float:
+        return float(getattr(self.law, "force_scale", 1.0))
+
+    @property
+    def barrier_K(self) -> float:
+        K = getattr(self.angular, "K", 0.0) or 0.0
+        return max(K, 1e-3 * self.force_scale)
+
+    # ---------------------------------------------------------------------------
+    def evaluate(self, x: np.ndarray, cap=None, *, need_K=True, need_dcap=False, theta_ref=None):
+        """Internal forces (and stiffness data) at positions ``x`` (n, N, 2).
+
+        Args:
+            cap: (n,) stretch cap per point or None.
+            theta_ref: (n, n_triples) angles of a nearby configuration; the angles at ``x`` are
+                unwrapped continuously from them (default: the reference angles θ0), so a
+                segment that jumps past its angular neighbour shows up as θ ≤ 0 or θ ≥ 2π.
+            need_K: also return local stiffness values (n, n_loc_mat).
+            need_dcap: also return ∂g/∂cap (n, ndof) (zero where no segment is capped).
+
+        Returns:
+            dict with ``g`` (n, ndof), ``K_loc`` (or None), ``dg_dcap`` (or None),
+            ``T`` (n, m) segment forces, ``lam`` (n, m) stretches, ``theta`` (n, n_triples)
+            unwrapped angles, ``valid`` (n,) False where a segment crossed its neighbour
+            (θ outside (0, 2π)); the forces of such points are NaN.
+        """
+        topo = self.topo
+        n = x.shape[0]
+        s = topo.seg
+        d = x[:, s[:, 1]] - x[:, s[:, 0]]                     # (n, m, 2)
+        ell = np.sqrt(np.einsum("pmi,pmi->pm", d, d))
+        ell_safe = np.maximum(ell, 1e-300)
+        e = d / ell_safe[..., None]
+        lam = ell / topo.L0
+        capv = None if cap is None else np.asarray(cap, float)[:, None]
+        T, dT = self.law.force(lam, capv)
+        ge = T[..., None] * e                                  # force at end 1 along e
+        gseg = np.concatenate([-ge, ge], axis=2)              # (n, m, 4)
+        out = dict(T=T, lam=lam, ell=ell)
+        Kseg = None
+        if need_K:
+            ee = e[..., :, None] * e[..., None, :]
+            k = (dT / topo.L0)[..., None, None] * ee + (T / ell_safe)[..., None, None] * (np.eye(2) - ee)
+            Kseg = np.empty((n, len(s), 4, 4))
+            Kseg[..., :2, :2] = k
+            Kseg[..., 2:, 2:] = k
+            Kseg[..., :2, 2:] = -k
+            Kseg[..., 2:, :2] = -k
+        if need_dcap:
+            if capv is None:
+                dgc = np.zeros((n, topo.ndof))
+            else:
+                # f = f(λc) + f'(λc)(λ-λc) above the cap: ∂f/∂λc = f''(λc)(λ-λc)
+                h = 1e-6 * np.maximum(1.0, np.abs(capv))
+                _, d1 = self.law.force(capv + h, None)
+                _, d0 = self.law.force(capv - h, None)
+                f2 = (d1 - d0) / (2 * h)
+                dfc = np.where(lam > capv, f2 * (lam - capv), 0.0)
+                gc = dfc[..., None] * e
+                loc = np.concatenate([-gc, gc], axis=2).reshape(n, -1)
+                nt = topo.n_loc_vec - loc.shape[1]
+                loc = np.concatenate([loc, np.zeros((n, nt))], axis=1)
+                dgc = (topo.S_vec @ loc.T).T
+            out["dg_dcap"] = dgc
+        # angular pairs
+        t = topo.triples
+        if len(t) and self.angular is not None:
+            gtri, Ktri, th = self._angular(x, need_K, theta_ref)
+            valid = np.all((th > 0) & (th < TWO_PI), axis=1)
+        else:
+            gtri, Ktri = np.zeros((n, 0, 6)), np.zeros((n, 0, 6, 6))
+            th, valid = np.zeros((n, 0)), np.ones(n, bool)
+        out["theta"], out["valid"] = th, valid
+        loc = np.concatenate([gseg.reshape(n, -1), gtri.reshape(n, -1)], axis=1)
+        out["g"] = np.asarray((topo.S_vec @ loc.T).T)
+        if not np.all(valid):
+            out["g"][~valid] = np.nan
+        if need_K:
+            out["K_loc"] = np.concatenate([Kseg.reshape(n, -1), Ktri.reshape(n, -1)], axis=1)
+        return out
+
+    def _angular(self, x, need_K, theta_ref=None):
+        topo = self.topo
+        t = topo.triples
+        xo, xm, xn = x[:, t[:, 0]], x[:, t[:, 1]], x[:, t[:, 2]]
+        a, b = xm - xo, xn - xo
+        ref = topo.theta0[None, :] if theta_ref is None else theta_ref
+        th = ref + np.mod(_angle_ccw(a, b) - ref + np.pi, TWO_PI) - np.pi
+        # The crossing barrier is a potential well (paper): it always acts through its energy,
+        # also in the chord model, where a chord force cannot hold two nearly parallel
+        # segments of unequal length apart (it turns axial).
+        if isinstance(self.angular, AngularSpring):
+            if topo.rotation == "energy":
+                M, dM = self.angular.moment(th, topo.theta0, barrier_K=self.barrier_K)
+                Mb = dMb = None
+            else:
+                M, dM = self.angular.spring(th, topo.theta0)
+                Mb, dMb = self.angular.barrier(th, self.barrier_K)
+        else:
+            M, dM = self.angular.moment(th, topo.theta0)
+            Mb = dMb = None
+        aa = np.einsum("pti,pti->pt", a, a)
+        bb = np.einsum("pti,pti->pt", b, b)
+        pa = (a @ _R.T) / aa[..., None]       # ∂ang(a)/∂a
+        pb = (b @ _R.T) / bb[..., None]
+        # ∇θ over (o, m, n)
+        gth = np.concatenate([pa - pb, -pa, pb], axis=2)       # (n, t, 6)
+        n = x.shape[0]
+        K = None
+        if topo.rotation == "energy" or Mb is not None:
+            Me, dMe = (M, dM) if topo.rotation == "energy" else (Mb, dMb)
+            ge = Me[..., None] * gth
+            Ke = None
+            if need_K:
+                def dp(v, vv):  # ∂p/∂v, p = R v/|v|²
+                    Rv = v @ _R.T
+                    return (_R[None, None] - 2.0 * Rv[..., :, None] * v[..., None, :] / vv[..., None, None]) / vv[..., None, None]
+                Haa = -dp(a, aa)
+                Hbb = dp(b, bb)
+                # map (a, b) Hessian to (o, m, n): a = xm - xo, b = xn - xo
+                H = np.zeros((n, len(t), 6, 6))
+                H[..., 2:4, 2:4] = Haa
+                H[..., 4:6, 4:6] = Hbb
+                H[..., 0:2, 0:2] = Haa + Hbb
+                H[..., 0:2, 2:4] = -Haa
+                H[..., 2:4, 0:2] = -Haa
+                H[..., 0:2, 4:6] = -Hbb
+                H[..., 4:6, 0:2] = -Hbb
+                Ke = dMe[..., None, None] * gth[..., :, None] * gth[..., None, :] + Me[..., None, None] * H
+            if topo.rotation == "energy":
+                return ge, Ke, th
+        # chord force (paper eq. 16): B = M·gs along the chord m->n, applied at m and n
+        # g of eq. 16 is the sign of the angle's determinant, +1 below π and −1 above; the
+        # chord force jumps there (its moment about o is continuous: the chord passes through
+        # o at θ = π). A tanh of width ``chord_sign_width`` smooths the jump for Newton.
+        w = self.chord_sign_width
+        if w > 0:
+            gs = np.tanh((np.pi - th) / w)
+            dgs = -(1.0 - gs * gs) / w
+        else:
+            gs = np.where(th < np.pi, 1.0, -1.0)
+            dgs = np.zeros_like(th)
+        ch = xn - xm
+        lc = np.sqrt(np.einsum("pti,pti->pt", ch, ch))
+        lc = np.maximum(lc, 1e-300)
+        c = ch / lc[..., None]
+        B = (M * gs)[..., None] * c
+        g = np.zeros((n, len(t), 6))
+        g[..., 2:4] = -B
+        g[..., 4:6] = B
+        if need_K:
+            Pc = (np.eye(2) - c[..., :, None] * c[..., None, :]) / lc[..., None, None]
+            # ∂B/∂(o,m,n) = gs [ c ⊗ M' ∇θ + M ∂c/∂(o,m,n) ]
+            dB = (gs * dM + dgs * M)[..., None, None] * c[..., :, None] * gth[..., None, :]
+            MPc = (M * gs)[..., None, None] * Pc
+            dB[..., :, 2:4] -= MPc
+            dB[..., :, 4:6] += MPc
+            K = np.zeros((n, len(t), 6, 6))
+            K[..., 2:4, :] = -dB
+            K[..., 4:6, :] = dB
+        if Mb is not None:
+            g = g + ge
+            if need_K:
+                K = K + Ke
+        return g, K, th
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Options of the damped Newton solver.
+
+    Attributes:
+        rtol: converged when max |g_free| ≤ rtol · force scale, where the force scale is
+            max(law force scale, max |segment force|).
+        max_iter: Newton iterations per call.
+        max_step: largest nodal move per Newton step in RVE units (step is scaled down).
+        max_rotation: largest segment rotation per Newton step (rad, linearised).
+        max_dstretch: largest change of a segment stretch per Newton step.
+        ls_max: line-search halvings before the step is rejected and regularisation raised.
+        mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
+            applied after a rejected step or a singular factorisation.
+        xtol: also converged when the Newton correction is below xtol and the residual is below
+            sqrt(rtol) · force scale (a residual floor from stiff short-segment springs).
+    """
+
+    rtol: float = 1e-9
+    max_iter: int = 60
+    max_step: float = 0.05
+    max_rotation: float = 0.3
+    max_dstretch: float = 0.2
+    ls_max: int = 8
+    mu0: float = 1e-8
+    xtol: float = 1e-12
+
+
+@dataclass
+class EquilibriumResult:
+    """Per-point outcome of :func:`solve_equilibrium` (arrays over points)."""
+
+    x: np.ndarray            # (n, N, 2)
+    converged: np.ndarray    # (n,) bool
+    iterations: np.ndarray   # (n,) int
+    residual: np.ndarray     # (n,) scaled residual max|g_free| / force scale
+    barrier: np.ndarray      # (n,) int: segments in the compression barrier at the end
+    factorizations: int = 0
+    seconds: float = 0.0
+    theta: np.ndarray | None = None  # (n, n_triples) unwrapped angles at x
+
+
+def _factorize(A):
+    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+
+
+def _force_scale(mech, T):
+    return np.maximum(mech.force_scale, np.max(np.abs(T), axis=1, initial=0.0))
+
+
+def _residual_norm(mech, g, T):
+    """Scaled max-norm residual max|g_free| / force scale (the convergence measure)."""
+    return np.max(np.abs(g[:, mech.topo.fdofs]), axis=1, initial=0.0) / _force_scale(mech, T)
+
+
+def _merit(mech, g, T):
+    """Scaled 2-norm residual: the line-search merit (Newton steps are descent directions)."""
+    return np.linalg.norm(g[:, mech.topo.fdofs], axis=1) / _force_scale(mech, T)
+
+
+def _step_scale(topo, xf, dx, opts):
+    """Largest factor ≤ 1 keeping the step within the trust limits of ``opts`` (per point)."""
+    n = xf.shape[0]
+    mx = np.max(np.abs(dx), axis=1, initial=0.0)
+    scale = np.where(mx > opts.max_step, opts.max_step / np.maximum(mx, 1e-300), 1.0)
+    full = np.zeros_like(xf)
+    full[:, topo.fdofs] = dx
+    x = xf.reshape(n, -1, 2)
+    u = full.reshape(n, -1, 2)
+    s = topo.seg
+    d = x[:, s[:, 1]] - x[:, s[:, 0]]
+    dd = u[:, s[:, 1]] - u[:, s[:, 0]]
+    ll = np.einsum("pmi,pmi->pm", d, d)
+    rot = np.abs(d[..., 0] * dd[..., 1] - d[..., 1] * dd[..., 0]) / np.maximum(ll, 1e-300)
+    dlam = np.abs(np.einsum("pmi,pmi->pm", d, dd)) / np.sqrt(np.maximum(ll, 1e-300)) / topo.L0
+    r = np.max(rot, axis=1, initial=0.0)
+    q = np.max(dlam, axis=1, initial=0.0)
+    scale = np.minimum(scale, np.where(r > opts.max_rotation, opts.max_rotation / np.maximum(r, 1e-300), 1.0))
+    scale = np.minimum(scale, np.where(q > opts.max_dstretch, opts.max_dstretch / np.maximum(q, 1e-300), 1.0))
+    return scale
+
+
+def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
+                      opts: NewtonOptions = NewtonOptions(), theta_ref=None) -> EquilibriumResult:
+    """Damped Newton on the free nodes of many RVEs at once.
+
+    Each Newton iteration assembles the Jacobians of all active points, factorises them as one
+    block-diagonal matrix and solves; the step is limited (nodal move, segment rotation, stretch
+    change), then a vectorised backtracking line search on the scaled 2-norm residual accepts
+    or halves it per point. A point whose step is rejected gets a Levenberg-Marquardt shift
+    (relaxed again after full steps); this also handles floppy (singular) networks at K = 0.
+    Angles are tracked continuously from ``theta_ref``; a step in which a segment jumps past
+    its angular neighbour gives a NaN residual and is halved.
+
+    Args:
+        mech: the network mechanics.
+        x_init: (n, N, 2) initial positions; boundary nodes must already be at their prescribed
+            positions (they are not moved); free nodes hold the initial guess.
+        cap: (n,) stretch cap per point or None.
+        opts: Newton options.
+        theta_ref: (n, n_triples) unwrapped angles of a configuration near ``x_init``
+            (default θ0).
+
+    Returns:
+        EquilibriumResult. Never raises for a hard point: it reports ``converged=False``.
+    """
+    t0 = time.perf_counter()
+    topo = mech.topo
+    n = x_init.shape[0]
+    fd = topo.fdofs
+    xf = x_init.reshape(n, -1).copy()
+    conv = np.zeros(n, bool)
+    its = np.zeros(n, int)
+    mu = np.zeros(n)
+    kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+    capa = None if cap is None else np.asarray(cap, float)
+    nt = len(topo.triples)
+    thr = np.broadcast_to(topo.theta0, (n, nt)).copy() if theta_ref is None else np.array(theta_ref, float)
+    capsel = (lambda idx: None) if capa is None else (lambda idx: capa[idx])
+
+    ev = mech.evaluate(xf.reshape(n, -1, 2), capa, need_K=True, theta_ref=thr)
+    g, Kl, T = ev["g"], ev["K_loc"], ev["T"]
+    thr = ev["theta"]
+    res = _residual_norm(mech, g, T)
+    merit = _merit(mech, g, T)
+    nfact = 0
+    active = np.flatnonzero(np.isfinite(res))      # an invalid start cannot be repaired here
+    if topo.nf == 0:
+        conv[:] = True
+        active = active[:0]
+    for it in range(opts.max_iter + 1):
+        done = res[active] <= opts.rtol
+        conv[active[done]] = True
+        active = active[~done]
+        if len(active) == 0 or it == opts.max_iter:
+            break
+        na = len(active)
+        vals = (topo.blocks["ii"]["S"] @ Kl[active].T).T
+        vals[:, topo.diag_ii] += (mu[active] * kscale)[:, None]
+        try:
+            lu = _factorize(topo.block_diag(vals))
+        except RuntimeError:               # exactly singular: regularise all active points
+            mu[active] = np.maximum(mu[active] * 10, opts.mu0)
+            continue
+        nfact += 1
+        dx = -np.asarray(lu.solve(np.ascontiguousarray(g[active][:, fd]).ravel())).reshape(na, -1)
+        its[active] += 1
+        bad = ~np.all(np.isfinite(dx), axis=1)
+        dx[bad] = 0.0
+        dx *= _step_scale(topo, xf[active], dx, opts)[:, None]
+        small = np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol
+        alpha = np.ones(na)
+        pending = ~bad
+        base = xf[active]
+        for ls in range(opts.ls_max + 1):
+            idx = np.flatnonzero(pending)
+            if len(idx) == 0:
+                break
+            trial = base[idx].copy()
+            trial[:, fd] += alpha[idx, None] * dx[idx]
+            pts = active[idx]
+            ev = mech.evaluate(trial.reshape(len(idx), -1, 2), capsel(pts), need_K=True,
+                               theta_ref=thr[pts])
+            rn = _residual_norm(mech, ev["g"], ev["T"])
+            mn = _merit(mech, ev["g"], ev["T"])
+            ok = np.isfinite(mn) & ((mn < (1 - 1e-4 * alpha[idx]) * merit[pts]) |
+                                    (rn <= opts.rtol) | small[idx])
+            acc, sel = pts[ok], np.flatnonzero(ok)
+            xf[acc] = trial[sel]
+            g[acc], Kl[acc], T[acc] = ev["g"][sel], ev["K_loc"][sel], ev["T"][sel]
+            thr[acc] = ev["theta"][sel]
+            res[acc], merit[acc] = rn[sel], mn[sel]
+            pending[idx[ok]] = False
+            alpha[idx[~ok]] *= 0.5
+        rejected = active[pending | bad]
+        full = active[~pending & ~bad & (alpha == 1.0)]
+        mu[full] = np.where(mu[full] / 10 < opts.mu0, 0.0, mu[full] / 10)
+        mu[rejected] = np.maximum(mu[rejected] * 100, opts.mu0 * 100)
+        # residual floor: the correction vanishes while the residual is small but not tiny
+        floor = small & ~pending & (res[active] <= np.sqrt(opts.rtol))
+        conv[active[floor]] = True
+        keep = ~floor & (mu[active] < 1e12)       # an exploded shift means a hopeless point
+        active = active[keep]
+    x = xf.reshape(n, -1, 2)
+    ev = mech.evaluate(x, capa, need_K=False, theta_ref=thr)
+    lb = getattr(mech.law, "barrier_stretch", 0.0)
+    barrier = np.sum(ev["lam"] < lb, axis=1) if lb else np.zeros(n, int)
+    res = _residual_norm(mech, ev["g"], ev["T"])
+    conv &= np.isfinite(res)
+    out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
+    out.theta = ev["theta"]
+    return out
+
+
+def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
+             dcap: np.ndarray | None = None, mu: float = 0.0, theta_ref=None):
+    """Sensitivities of free-node positions and boundary forces to the boundary drive.
+
+    The boundary positions move as ``dx_b = M dθ`` (M: (2 n_b, n_modes), the same for all
+    points). At equilibrium ``K_ii dx_i + K_ib dx_b (+ ∂g_i/∂cap dcap) = 0``, so
+
+        dx_i/dθ = −K_ii⁻¹ (K_ib M + ∂g_i/∂cap ⊗ dcap/dθ)
+        df_b/dθ =  K_bb M + K_bi dx_i/dθ + ∂g_b/∂cap ⊗ dcap/dθ
+
+    using one factorisation of the block-diagonal K_ii of all points and ``n_modes`` solves.
+
+    Args:
+        x: (n, N, 2) converged positions.
+        M: (2 n_b, n_modes) boundary drive modes (boundary dof order of ``topo.bdofs``).
+        cap: (n,) caps or None; dcap: (n, n_modes) derivative of the cap w.r.t. the modes.
+        mu: relative regularisation of K_ii (for floppy networks).
+
+    Returns:
+        (dxi, dfb, g): (n, nf, n_modes), (n, 2 n_b, n_modes), and the internal force (n, ndof).
+    """
+    topo = mech.topo
+    n = x.shape[0]
+    m = M.shape[1]
+    need_dcap = cap is not None and dcap is not None
+    ev = mech.evaluate(x, cap, need_K=True, need_dcap=need_dcap, theta_ref=theta_ref)
+    K = ev["K_loc"]
+    V = {k: (topo.blocks[k]["S"] @ K.T).T for k in topo.blocks}
+    b = topo.blocks
+    nfd, nbd = topo.nf, len(topo.bdofs)
+    # K_ib M and K_bb M for all points at once (block-diagonal sparse times stacked M)
+    Ms = np.tile(M, (n, 1))
+    rhs = np.asarray(topo.block_diag(V["ib"], "ib", "csr") @ Ms).reshape(n, nfd, m)
+    KbbM = np.asarray(topo.block_diag(V["bb"], "bb", "csr") @ Ms).reshape(n, nbd, m)
+    if need_dcap:
+        dgc = ev["dg_dcap"]
+        rhs += dgc[:, topo.fdofs, None] * dcap[:, None, :]
+    if nfd:
+        vals = V["ii"]
+        if mu:
+            kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+            vals = vals.copy()
+            vals[:, topo.diag_ii] += mu * kscale
+        try:
+            lu = _factorize(topo.block_diag(vals))
+        except RuntimeError:
+            kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+            vals = vals.copy()
+            vals[:, topo.diag_ii] += 1e-10 * kscale
+            lu = _factorize(topo.block_diag(vals))
+        sol = lu.solve(np.ascontiguousarray(rhs.reshape(n * nfd, m)))
+        dxi = -np.asarray(sol).reshape(n, nfd, m)
+    else:
+        dxi = np.zeros((n, 0, m))
+    dfb = KbbM
+    if nfd:
+        dfb += np.asarray(topo.block_diag(V["bi"], "bi", "csr") @ dxi.reshape(n * nfd, m)).reshape(n, nbd, m)
+    if need_dcap:
+        dfb += ev["dg_dcap"][:, topo.bdofs, None] * dcap[:, None, :]
+    return dxi, dfb, ev["g"]
