@@ -17,6 +17,11 @@ ENV OMPI_ALLOW_RUN_AS_ROOT=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONDONTWRITEBYTECODE=1
 
+# The project's git commit, for `fe2 doctor` (.git is not copied):
+#   podman build --build-arg FE2_GIT_COMMIT=$(git rev-parse HEAD) -t fe2-dolfinx .
+ARG FE2_GIT_COMMIT=""
+ENV FE2_GIT_COMMIT=${FE2_GIT_COMMIT}
+
 COPY . /opt/fe2-dolfinx
 RUN python3 -m pip install --break-system-packages --no-deps --no-build-isolation --no-index /opt/fe2-dolfinx \
     && rm -rf /opt/fe2-dolfinx/build /opt/fe2-dolfinx/*.egg-info \

@@ -48,8 +48,8 @@ test-serial:
 # pytest exit code 5 = no tests collected: accepted here only, while no mpi tests exist yet.
 test-mpi:
 	@set +e; \
-	echo "$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m \"$(MPI_MARKERS)\" -p no:cacheprovider -q"; \
-	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "$(MPI_MARKERS)" -p no:cacheprovider -q $(PYTEST_ARGS); \
+	echo "$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m \"$(MPI_MARKERS)\" -p no:cacheprovider -q --color=no"; \
+	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "$(MPI_MARKERS)" -p no:cacheprovider -q --color=no $(PYTEST_ARGS); \
 	rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-mpi: no tests marked mpi were collected (none exist yet): stage passes"; exit 0; fi; \
 	exit $$rc
@@ -57,7 +57,7 @@ test-mpi:
 test-slow: setup
 	$(PYTHON) -m pytest -m slow $(PYTEST_ARGS)
 	@set +e; \
-	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "mpi and slow" -p no:cacheprovider -q $(PYTEST_ARGS); \
+	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "mpi and slow" -p no:cacheprovider -q --color=no $(PYTEST_ARGS); \
 	rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-slow: no slow mpi tests collected: stage passes"; exit 0; fi; \
 	exit $$rc

@@ -312,9 +312,10 @@ def _jit_checks(report: Report, mods: dict[str, Any]) -> None:
 
 def _git_info() -> dict[str, Any]:
     root = Path(__file__).resolve().parents[2]
-    info: dict[str, Any] = {"root": str(root), "commit": None, "dirty": None}
+    info: dict[str, Any] = {"root": str(root), "commit": os.environ.get("FE2_GIT_COMMIT") or None,
+                            "dirty": None}
     if not (root / ".git").exists() or not shutil.which("git"):
-        return info
+        return info  # an installed copy (e.g. the container, which sets FE2_GIT_COMMIT)
     try:
         def git(*a: str) -> str:
             return subprocess.run(["git", "-C", str(root), *a], capture_output=True, text=True,
