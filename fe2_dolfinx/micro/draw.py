@@ -130,7 +130,7 @@ def write_vtk(path, x: np.ndarray, segments: np.ndarray, cell_data: dict | None 
         path.write_text("\n".join(parts) + "\n")
     else:
         raise InputError(f"write_vtk: expected a .vtk or .vtu file name, got {path.name!r}")
-    log.info("wrote %s (%d points, %d line cells)", path, n, m)
+    log.debug("wrote %s (%d points, %d line cells)", path, n, m)
     return path
 
 
@@ -248,5 +248,5 @@ def plot_network(net_or_x, segments=None, ax=None, path=None, color_by=None, *,
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=dpi, bbox_inches="tight")
-        log.info("wrote %s", path)
+        log.debug("wrote %s", path)
     return ax

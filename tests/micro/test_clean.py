@@ -174,15 +174,15 @@ def test_real_network_cleans(path):
     assert rep.nodes_out > 0.5 * rep.nodes_in
     assert c.lengths0.min() > 0
     if "polyline" in path.name:
-        # the polyline traces have long floppy degree-2 chains; collapsing them all gives
-        # about the published crosslink-to-crosslink network
+        # the polyline traces have long floppy degree-2 chains; collapsing them all gives the
+        # published crosslink-to-crosslink network's topology (same counts and degree
+        # histogram; which inner node a parallel chain keeps differs, so lengths differ a bit)
         assert (c.degree == 2).sum() > 0.5 * c.n_nodes
         straight = collapse_degree2(c, straightness_tol=np.pi)
         ref = load_network(path.with_name(path.name.replace("_polyline", "")))
-        assert abs(straight.n_nodes - ref.n_nodes) <= 0.02 * ref.n_nodes
-        assert abs(straight.n_segments - ref.n_segments) <= 0.02 * ref.n_segments
-        np.testing.assert_array_equal(np.bincount(straight.degree)[3:],
-                                      np.bincount(ref.degree)[3:])
+        assert (straight.n_nodes, straight.n_segments) == (ref.n_nodes, ref.n_segments)
+        np.testing.assert_array_equal(np.bincount(straight.degree), np.bincount(ref.degree))
+        np.testing.assert_allclose(straight.total_length, ref.total_length, rtol=0.01)
         check_clean(straight)
     if path.name.startswith("mumfim"):
         assert c.degree.max() >= 10  # high-degree crosslinks survive untouched
