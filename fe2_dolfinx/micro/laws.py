@@ -181,7 +181,7 @@ class AngularSpring(AngularLaw):
         if not (tb > 0 and Kb):
             return np.zeros_like(theta), np.zeros_like(theta)
         below = theta < tb
-        th = np.where(below, np.maximum(theta, 1e-300), tb)
+        th = np.where(below, np.maximum(theta, 1e-150), tb)   # θ ≤ 0 (crossed) gives huge values
         lg = np.log(tb / th)
         return (np.where(below, -2.0 * Kb * lg / th, 0.0),
                 np.where(below, 2.0 * Kb * (1.0 + lg) / (th * th), 0.0))

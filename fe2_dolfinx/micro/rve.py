@@ -34,10 +34,11 @@ from .equilibrium import (NetworkMechanics, NetworkTopology, NewtonOptions, cond
 from .laws import AngularSpring, ExponentialLaw
 from .network import Network
 from .protocol import ArrayState, Kinematics, MicroResponse, Want
+from .stats import birefringence, orientation_tensor
 
 log = logging.getLogger(__name__)
 
-__all__ = ["NetworkRVE", "drive_modes", "macro_stretch", "orientation_and_birefringence"]
+__all__ = ["NetworkRVE", "drive_modes", "macro_stretch"]
 
 CENTER = np.array([0.5, 0.5])
 
@@ -69,29 +70,6 @@ def drive_modes(Y: np.ndarray, l: float, with_H: bool) -> np.ndarray:
     return M.reshape(2 * nb, m)
 
 
-def orientation_and_birefringence(x, segments, area=1.0):
-    """Orientation tensor (eq. 32) and birefringence proxies (eq. 34-35) of positions x.
-
-    Args:
-        x: (n, N, 2) current node positions; segments: (m, 2).
-        area: current RVE area (RVE units).
-
-    Returns:
-        dict of (n, ...) arrays: Omega (2, 2), length (total current length), gamma,
-        gamma_xx = γ cos²φ, gamma_yy = γ sin²φ, phi (principal direction of the largest
-        eigenvalue in [0, π)).
-    """
-    d = x[:, segments[:, 1]] - x[:, segments[:, 0]]
-    ell = np.linalg.norm(d, axis=2)
-    tot = ell.sum(axis=1)
-    Om = np.einsum("pm,pmi,pmj->pij", 1.0 / np.maximum(ell, 1e-300), d, d) / tot[:, None, None]
-    w, v = np.linalg.eigh(Om)
-    gamma = (w[:, 1] - w[:, 0]) * tot / area
-    phi = np.mod(np.arctan2(v[:, 1, 1], v[:, 0, 1]), np.pi)
-    return dict(Omega=Om, length=tot, gamma=gamma, gamma_xx=gamma * np.cos(phi) ** 2,
-                gamma_yy=gamma * np.sin(phi) ** 2, phi=phi)
-
-
 @dataclass(eq=False)
 class NetworkRVE:
     """Network RVE micro model (implements :class:`~.protocol.MicroModel`).
@@ -107,6 +85,8 @@ class NetworkRVE:
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
         store_sensitivities: keep dx_free/dθ (float32) in the state for the first-order predictor.
+        q_form: "objective" (derived, ``docs/theory.md`` §5; Q = 0 without H) or "paper"
+            (eq. 13 read literally with the full displacement gradient; not objective).
     """
 
     network: Network
@@ -118,6 +98,7 @@ class NetworkRVE:
     averaging_length: float = 1.0
     newton: NewtonOptions = field(default_factory=NewtonOptions)
     store_sensitivities: bool = True
+    q_form: str = "objective"
     name: str = "network"
 
     supports_Q = True
@@ -126,6 +107,8 @@ class NetworkRVE:
     def __post_init__(self):
         if not (np.isfinite(self.averaging_length) and self.averaging_length > 0):
             raise InputError(f"averaging_length: expected a positive length, got {self.averaging_length}")
+        if self.q_form not in ("objective", "paper"):
+            raise InputError(f"q_form: expected 'objective' or 'paper', got {self.q_form!r}")
         if not (self.cap is None or self.cap == "macro" or
                 (isinstance(self.cap, (int, float)) and self.cap > 1)):
             raise InputError(f"cap: expected 'macro', a stretch > 1, or None, got {self.cap!r}")
@@ -162,6 +145,60 @@ class NetworkRVE:
             lam, dl = macro_stretch(F)
             return lam + self.cap_offset, dl
         return np.full(F.shape[0], float(self.cap)), None
+
+    def _q_weights(self, F, H):
+        """Boundary weights w (n, n_b) and trace term c (n, 2) of Q = Σ f w / l² − P c.
+
+        objective form (default, ``docs/theory.md`` §5): the averaging area's boundary moves, as
+        its centre moves, with ``v = F(X_b) F(X_0)⁻¹ − I ≈ l H(Y_b) F⁻¹``; with the current
+        boundary normal ``n_b ∝ F⁻ᵀ N_b``: ``w_b = l n_b·(H Y_b F⁻¹)·n_b``,
+        ``c_J = H_kJL F⁻¹_Lk``. paper form (eq. 13 read literally in the reference
+        configuration, with the full displacement gradient ``u_k,I``):
+        ``w_b = N_b·(F − I + l H Y_b)·N_b``, ``c_J = H_kJk``.
+        Works for complex F, H (complex-step derivatives).
+        """
+        l, N, Y = self.averaging_length, self.N_b, self.Y_b
+        n = F.shape[0]
+        Hx = np.zeros((n, 2, 2, 2), dtype=F.dtype) if H is None else H
+        if self.q_form == "paper":
+            w = np.einsum("bk,pkJ,bJ->pb", N, F - np.eye(2), N) + \
+                l * np.einsum("bk,pkJL,bL,bJ->pb", N, Hx, Y, N)
+            c = np.einsum("pkJk->pJ", Hx)
+            return w, c
+        det = F[:, 0, 0] * F[:, 1, 1] - F[:, 0, 1] * F[:, 1, 0]
+        Finv = np.stack([np.stack([F[:, 1, 1], -F[:, 0, 1]], -1),
+                         np.stack([-F[:, 1, 0], F[:, 0, 0]], -1)], 1) / det[:, None, None]
+        mvec = np.einsum("pJi,bJ->pbi", Finv, N)                  # F⁻ᵀ N
+        nrm = np.sqrt(np.einsum("pbi,pbi->pb", mvec, mvec))       # complex-safe norm
+        nb = mvec / nrm[..., None]
+        A = np.einsum("pkJL,bL,pJI->pbkI", Hx, Y, Finv)           # H(Y_b) F⁻¹
+        w = l * np.einsum("pbk,pbkI,pbI->pb", nb, A, nb)
+        c = np.einsum("pkJL,pLk->pJ", Hx, Finv)
+        return w, c
+
+    def _q_weights_derivative(self, F, H, m):
+        """dw/dθ (n, n_b, m) and dc/dθ (n, 2, m) by complex-step differentiation (exact to
+        round-off: w and c are closed-form analytic functions of F and H)."""
+        n = F.shape[0]
+        h = 1e-30
+        dw = np.zeros((n, len(self.N_b), m))
+        dc = np.zeros((n, 2, m))
+        Fc = F.astype(complex)
+        Hc = None if H is None else H.astype(complex)
+        for j in range(m):
+            Fj, Hj = Fc.copy(), None if Hc is None else Hc.copy()
+            if j < 4:
+                Fj[:, j // 2, j % 2] += 1j * h
+            else:
+                k, L, M = np.unravel_index(j - 4, (2, 2, 2))
+                Hj[:, k, L, M] += 1j * h
+            w, c = self._q_weights(Fj, Hj)
+            dw[..., j], dc[..., j] = w.imag / h, c.imag / h
+        if m > 4:   # the protocol's H-derivatives are symmetrised in the last two indices
+            for a in (dw, dc):
+                hh = a[..., 4:].reshape(a.shape[:-1] + (2, 2, 2))
+                a[..., 4:] = (0.5 * (hh + np.swapaxes(hh, -1, -2))).reshape(a.shape[:-1] + (8,))
+        return dw, dc
 
     def evaluate(self, kin: Kinematics, state: ArrayState, want: Want = Want()) -> MicroResponse:
         t0 = time.perf_counter()
@@ -225,35 +262,29 @@ class NetworkRVE:
             if with_H:
                 resp.dPdH = dPdt[..., 4:].reshape(n, 2, 2, 2, 2, 2)
         if want.Q:
-            NN = np.einsum("bk,bJ->bkJ", self.N_b, self.N_b)
-            Fm = F - np.eye(2)
-            w = np.einsum("bkJ,pkJ->pb", NN, Fm)
-            if with_H:
-                w += l * np.einsum("bk,pkJL,bL,bJ->pb", self.N_b, H, self.Y_b, self.N_b)
-                trH = np.einsum("pkJk->pJ", H)
-            Q = np.einsum("pbi,pb->pi", fb, w) / l ** 2
-            if with_H:
-                Q -= np.einsum("piJ,pJ->pi", P, trH)
+            if with_H or self.q_form == "paper":
+                w, c = self._q_weights(F, H)
+                Q = np.einsum("pbi,pb->pi", fb, w) / l ** 2 - np.einsum("piJ,pJ->pi", P, c)
+            else:
+                w = c = None
+                Q = np.zeros((n, 2))          # objective form: Q vanishes without H
             resp.Q = Q
             if want.tangent:
-                dw = np.zeros((len(self.N_b), m))
-                dw[:, :4] = NN.reshape(-1, 4)
-                if with_H:
-                    Hm = 0.5 * l * (np.einsum("bk,bL,bM->bkLM", self.N_b, self.N_b, self.Y_b) +
-                                    np.einsum("bk,bM,bL->bkLM", self.N_b, self.N_b, self.Y_b))
-                    dw[:, 4:] = Hm.reshape(-1, 8)
-                dQ = (np.einsum("pbim,pb->pim", dfb4, w) + np.einsum("pbi,bm->pim", fb, dw)) / l ** 2
-                if with_H:
-                    dQ -= np.einsum("piJm,pJ->pim", dPdt, trH)
-                    eye = np.eye(2)
-                    dtr = 0.5 * (np.einsum("piL,kM->pikLM", P, eye) + np.einsum("piM,kL->pikLM", P, eye))
-                    dQ[..., 4:] -= dtr.reshape(n, 2, 8)
+                if w is None:
+                    dQ = np.zeros((n, 2, m))
+                else:
+                    dw, dc = self._q_weights_derivative(F, H, m)
+                    dQ = (np.einsum("pbim,pb->pim", dfb4, w) + np.einsum("pbi,pbm->pim", fb, dw)) / l ** 2
+                    dQ -= np.einsum("piJm,pJ->pim", dPdt, c) + np.einsum("piJ,pJm->pim", P, dc)
                 resp.dQdF = dQ[..., :4].reshape(n, 2, 2, 2)
                 if with_H:
                     resp.dQdH = dQ[..., 4:].reshape(n, 2, 2, 2, 2)
         if want.extras:
-            ob = orientation_and_birefringence(x, topo.seg, area=np.linalg.det(F))
             J = np.linalg.det(F)
+            Om, tot = orientation_tensor(x, topo.seg)
+            ob = birefringence(Om, tot, J)     # current RVE area = det F (unit reference area)
+            ob.update(Omega=Om, length=tot,
+                      stretch=np.linalg.norm(x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]], axis=2) / topo.L0)
             ob["cauchy"] = np.einsum("piJ,pkJ->pik", P, F) / J[:, None, None]
             ob["barrier_segments"] = eq.barrier
             resp.extras = ob
