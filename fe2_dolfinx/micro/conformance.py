@@ -8,10 +8,12 @@
 * objectivity: P(RF, RH) = R P(F, H) and Q(RF, RH) = R Q(F, H) for a rotation R;
 * batch = one-by-one: evaluating the points together equals evaluating them one at a time.
 
-Tolerances. Central differences with step ``h`` have truncation error O(h²·|P'''|) and round-off
-O(ε·|P|/h); with h = 1e-6 both are far below 1e-6 relative for smooth closed-form models. For
-iterative models the FD quotient also carries the micro solver's residual noise δP/h; the caller
-passes ``rtol`` accordingly (the default 1e-5 holds for Newton converged to 1e-9 relative).
+Tolerances. Central differences with step ``h`` have truncation error O(h^2 |P'''|) and
+round-off O(eps |P|/h). For iterative models the FD quotient also carries the micro solver's
+residual noise dP/h, which dominates for the H-derivatives (H moves the boundary by only about
+l h/8). Measured on a 130-fibril network (Newton rtol 1e-12): h = 1e-6 gives 1.6e-5 on dP/dH
+(noise), h = 1e-4 gives 2e-6 on dP/dF (truncation), h = 1e-5 gives <= 3.3e-7 on all four;
+hence the defaults h = 1e-5 and rtol = 1e-5 (30 times what was seen).
 """
 from __future__ import annotations
 
