@@ -167,6 +167,12 @@ def clean_network(net: Network, *, prune_dangling: bool = True, merge_tol: float
         net: the network to clean (not modified).
         prune_dangling: prune dangling ends (default True).
         merge_tol: distance (RVE units) below which nodes are coincident; 0 disables merging.
+            A larger value also contracts very short segments: generated networks have a few
+            segments far shorter than the mean (500 fibrils: ~30 below 1e-3, the shortest
+            ~1e-7, against a mean of 0.035), which make angular springs very stiff;
+            ``merge_tol=1e-3`` merges their ends into crosslinks of degree 4 (nodes move by
+            at most ``merge_tol``; no crossings appeared in our checks, but none is ruled
+            out at that scale).
         min_boundary_nodes: a component needs at least this many boundary nodes to stay (1:
             any path to the boundary; 2 also removes parts hanging from a single boundary
             node, which can rotate freely about it when the rotational stiffness is 0).

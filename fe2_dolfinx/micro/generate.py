@@ -68,10 +68,15 @@ from .network import Network
 
 log = logging.getLogger(__name__)
 
-__all__ = ["generate_network", "sample_axial_vonmises", "axial_vonmises_cdf", "GENERATOR_VERSION"]
+__all__ = ["generate_network", "sample_axial_vonmises", "axial_vonmises_cdf", "GENERATOR_VERSION",
+           "KAPPA_MAX"]
 
 #: bumped whenever the same parameters could give a different network
 GENERATOR_VERSION = "fibrillogenesis-1"
+
+#: largest accepted concentration: the CDF series needs ~10 sqrt(κ) terms; at κ = 1e4 the
+#: angular spread of θ is already below 0.3 degrees
+KAPPA_MAX = 1e4
 
 # Relative size of |cross(d_a, d_b)| below which two fibril lines count as parallel (never meet
 # inside the unit square unless |q| ~ 1/den > 1e12, i.e. far outside).
@@ -145,19 +150,26 @@ def sample_axial_vonmises(u: np.ndarray, mean_angle_deg: float, kappa: float) ->
     if kappa == 0:
         psi = 2 * np.pi * u - np.pi
     else:
+        if not 0 < kappa <= KAPPA_MAX:
+            raise InputError(f"kappa: expected a number in [0, {KAPPA_MAX:g}], got {kappa!r}")
         nt = _n_terms(kappa)
-        lo = np.full_like(u, -np.pi)
-        hi = np.full_like(u, np.pi)
-        for _ in range(12):
-            mid = 0.5 * (lo + hi)
-            below = _vm_cdf_centered(mid, kappa, nt) < u
-            lo = np.where(below, mid, lo)
-            hi = np.where(below, hi, mid)
-        psi = 0.5 * (lo + hi)
         c = 1.0 / (2 * np.pi * ive(0, kappa))
-        for _ in range(6):
-            f = c * np.exp(kappa * (np.cos(psi) - 1.0))  # density, ≥ c·exp(−2κ) > 0
-            psi = np.clip(psi - (_vm_cdf_centered(psi, kappa, nt) - u) / f, lo, hi)
+        psi = np.empty_like(u)
+        step = max(1, 2_000_000 // nt)  # bounds the (chunk, n_terms) work array
+        for i0 in range(0, len(u), step):
+            uc = u[i0:i0 + step]
+            lo = np.full_like(uc, -np.pi)
+            hi = np.full_like(uc, np.pi)
+            for _ in range(12):
+                mid = 0.5 * (lo + hi)
+                below = _vm_cdf_centered(mid, kappa, nt) < uc
+                lo = np.where(below, mid, lo)
+                hi = np.where(below, hi, mid)
+            x = 0.5 * (lo + hi)
+            for _ in range(6):
+                f = c * np.exp(kappa * (np.cos(x) - 1.0))  # the density, > 0
+                x = np.clip(x - (_vm_cdf_centered(x, kappa, nt) - uc) / f, lo, hi)
+            psi[i0:i0 + step] = x
     return np.mod(mu + 0.5 * psi, np.pi)
 
 
@@ -213,6 +225,9 @@ def _check_params(n_fibrils, kappa, mean_angle_deg, seed, growth_step, max_steps
         raise InputError(f"kappa: expected a number >= 0, got {kappa!r}") from None
     if not (math.isfinite(kappa) and kappa >= 0):
         raise InputError(f"kappa: expected a finite number >= 0, got {kappa!r}")
+    if kappa > KAPPA_MAX:
+        raise InputError(f"kappa: expected at most {KAPPA_MAX:g} (angular spread below 0.3 deg "
+                         f"already), got {kappa!r}")
     try:
         mean_angle_deg = float(mean_angle_deg)
     except (TypeError, ValueError):

@@ -228,3 +228,43 @@ def test_generated_networks_mostly_connected_to_boundary():
         assert c.n_segments > 0.9 * net.n_segments
         ncomp, lab = connected_parts(c.n_nodes, c.segments)
         assert ncomp >= 1
+
+
+# ------------------------------------------------------------------ more properties
+def test_mean_angle_is_axial():
+    a = generate_network(200, 1.2, 30.0, seed=9)
+    b = generate_network(200, 1.2, 210.0, seed=9)
+    c = generate_network(200, 1.2, -150.0, seed=9)
+    for other in (b, c):
+        assert other.meta["topology_sha1"] == a.meta["topology_sha1"]
+        np.testing.assert_allclose(other.nodes, a.nodes, atol=1e-12)
+
+
+def test_kappa_limits():
+    from fe2_dolfinx.micro.generate import KAPPA_MAX
+    net = generate_network(100, KAPPA_MAX, 45.0, seed=0)
+    dev = np.degrees(np.abs(np.mod(net.segment_angles() - np.pi / 4 + np.pi / 2, np.pi) - np.pi / 2))
+    assert dev.max() < 2.0  # spread 0.29 degrees: 2 degrees is ~7 standard deviations
+    assert len(crossing_pairs(net.nodes, net.segments)) == 0
+    with pytest.raises(InputError, match="kappa: expected at most"):
+        generate_network(10, 2 * KAPPA_MAX)
+
+
+try:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+except ImportError:  # pragma: no cover
+    given = None
+
+if given is not None:
+    @settings(max_examples=40, deadline=None)
+    @given(n=st.integers(1, 120), kappa=st.floats(0, 50), mu=st.floats(-360, 360),
+           seed=st.integers(0, 2**32 - 1))
+    def test_generated_networks_are_valid(n, kappa, mu, seed):
+        net = generate_network(n, kappa, mu, seed)
+        assert net.n_nodes == 2 * n
+        xb = net.nodes[net.boundary]
+        assert ((xb == 0.0) | (xb == 1.0)).any(axis=1).all()
+        assert (net.degree[net.interior] == 3).all()
+        assert len(crossing_pairs(net.nodes, net.segments)) == 0
+        assert net.meta["n_crosslinks"] + net.meta["n_boundary_tips"] == 2 * n
