@@ -63,9 +63,11 @@ def test_dockerfile_installs_from_apt_without_network():
 
 def test_bootstrap_never_pip_installs_the_stack():
     text = (REPO / "scripts" / "bootstrap.sh").read_text()
-    for line in text.splitlines():
-        if "pip install" in line and not line.lstrip().startswith("#"):
-            assert "--no-deps" in line or "--no-deps" in text, line
+    commands = [c for c in text.replace("\\\n", " ").splitlines()
+                if "pip install" in c and not c.lstrip().startswith("#")]
+    assert commands, "bootstrap.sh should install the project with pip"
+    for cmd in commands:
+        assert "--no-deps" in cmd and "--no-build-isolation" in cmd, cmd
     assert "dpkg-query" in text and "--system-site-packages" in text
     for pkg in ("python3-dolfinx", "python3-petsc4py", "python3-mpi4py", "python3-gmsh",
                 "python3-meshio", "python3-pytest", "openmpi-bin"):
