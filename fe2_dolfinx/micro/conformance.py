@@ -111,7 +111,8 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b)) / scale)
 
 
-def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, with_Q: bool | None = None,
+def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: Want | None = None,
+                      with_Q: bool | None = None,
                       rtol: float = 1e-5, h: float = 1e-5, check_batch: bool = True,
                       rotation_angle: float = 0.7, raise_on_failure: bool = True) -> ConformanceReport:
     """Run the contract checks on ``model`` at the points of ``kin`` (see module docstring).
@@ -121,6 +122,8 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, with_Q:
         kin: the kinematics to check at (H optional).
         state: the state to evaluate from (default: ``model.initial_state(kin.n)``); for
             path-dependent models pass a converged state near ``kin``.
+        want: alternative way to say whether Q is checked (``want.Q``); tangents are always
+            checked.
         with_Q: also check Q and its tangents (default: ``model.supports_Q``).
         rtol: relative tolerance of tangents (to the largest entry), objectivity and batching.
         h: finite-difference step.
@@ -131,6 +134,8 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, with_Q:
         ConformanceReport with the relative errors measured.
     """
     rep = ConformanceReport()
+    if with_Q is None and want is not None:
+        with_Q = want.Q
     with_Q = bool(getattr(model, "supports_Q", False)) if with_Q is None else with_Q
     if state is None:
         state = model.initial_state(kin.n)
