@@ -1,0 +1,229 @@
+"""The macro problem: displacement space, grips (Dirichlet BCs), the SNES callbacks, reactions.
+
+The SNES iterate always satisfies the Dirichlet conditions: the driver writes the grip values
+into the initial guess of each load step, so Newton increments vanish on the grip dofs and the
+residual needs no lifting (``b[bc] = x - g = 0``). That keeps the residual a function of the
+stress (and Q) only, which is what a line-search trial point needs.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import ufl
+from dolfinx import fem
+
+from . import _compat
+from ._compat import PETSc, fpetsc
+from .coupling import Coupler, MicroStats, Timings
+from .forms import jacobian_form, residual_form
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Grip", "GripProblem", "MacroProblem"]
+
+
+@dataclass
+class Grip:
+    """A displacement-controlled boundary part.
+
+    Attributes:
+        name: grip name (used in outputs: ``<name>_Rx`` ...).
+        facets: (k,) local facet indices (dim 1) of the grip.
+        displacement: (ux, uy) at full load (length unit); ``None`` leaves a component free.
+            ``(0.0, 0.0)`` is a clamp.
+    """
+
+    name: str
+    facets: np.ndarray
+    displacement: tuple
+
+
+class GripProblem:
+    """Base of the macro problems: grips, the SNES callbacks and reactions around a residual.
+
+    Subclasses set ``R_ufl`` and ``K_ufl`` and implement :meth:`update` (make the material
+    fields current at ``u``; return local success), and the life-cycle hooks.
+
+    Args:
+        V: displacement space (vector Lagrange on quads).
+        u: displacement Function on V (the iterate lives here during callbacks).
+        grips: the displacement-controlled boundary parts.
+        comm: the mesh communicator.
+        timings: per-rank stage timers.
+        jit_params: passed to the form compiler.
+
+    Collective: :meth:`_setup` (forms, Functions, BC dof location).
+    """
+
+    def _setup(self, V, u, grips, comm, timings, jit_params=None):
+        self.V, self.u, self.comm, self.timings = V, u, comm, timings
+        msh = V.mesh
+        fdim = msh.topology.dim - 1
+        v = ufl.TestFunction(V)
+        self.L = _compat.form(self.R_ufl, jit_params)
+        self.a = _compat.form(self.K_ufl, jit_params)
+        self.grips = grips
+        self.bcs, self._bc_consts = [], []
+        self._w, self._dofs = {}, {}
+        for g in grips:
+            facets = np.asarray(g.facets, dtype=np.int32)
+            for c in range(2):
+                dofs = fem.locate_dofs_topological(V.sub(c), fdim, facets)
+                self._dofs[(g.name, c)] = dofs
+                w = fem.Function(V)                      # collective: every rank, same order
+                w.x.array[dofs] = 1.0
+                self._w[(g.name, c)] = w
+                val = g.displacement[c]
+                if val is None:
+                    continue
+                const = fem.Constant(msh, PETSc.ScalarType(0.0))
+                self.bcs.append(fem.dirichletbc(const, dofs, V.sub(c)))
+                self._bc_consts.append((const, float(val)))
+        # one compiled action form per grip component (same signature: one JIT module)
+        self._R_forms = {key: _compat.form(ufl.replace(self.R_ufl, {v: w}), jit_params)
+                         for key, w in self._w.items()}
+        self.b = fpetsc.create_vector(self.L)
+        self.A = fpetsc.create_matrix(self.a)
+        self.failed_evaluations = 0
+
+    # hooks for subclasses ---------------------------------------------------------
+    def update(self, tangent: bool) -> bool:
+        raise NotImplementedError
+
+    def invalidate(self) -> None:
+        """Forget cached material evaluations (u changed outside SNES)."""
+
+    @property
+    def stats(self):
+        """Micro work counters (none here: an empty record)."""
+        return MicroStats()
+
+    def reset_stats(self) -> None:
+        """Reset the micro work counters."""
+
+    def commit(self) -> None:
+        """Commit the material state at the converged ``u``."""
+
+    def rollback(self) -> None:
+        """Discard trial material states."""
+
+    # ------------------------------------------------------------------ load
+    def set_load(self, lam: float) -> None:
+        """Set the grip values to ``lam`` times their full-load displacement and write them into
+        ``u`` (so the iterate satisfies the BCs). Collective (ghost update)."""
+        for const, full in self._bc_consts:
+            const.value = lam * full
+        fpetsc.set_bc(_compat.petsc_vec(self.u), self.bcs)
+        self.u.x.scatter_forward()
+        self.invalidate()
+
+    # ------------------------------------------------------------------ SNES callbacks
+    def _pull(self, x) -> None:
+        with self.timings("communication"):
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            x.copy(_compat.petsc_vec(self.u))
+            self.u.x.scatter_forward()
+
+    def F(self, snes, x, b) -> None:
+        """Residual at ``x`` (stress only; NaN on this rank if a micro point failed). Collective."""
+        self._pull(x)
+        ok = self.update(tangent=False)
+        with self.timings("assembly"):
+            with b.localForm() as bl:
+                bl.set(0.0)
+            fpetsc.assemble_vector(b, self.L)
+        with self.timings("communication"):
+            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        with self.timings("assembly"):
+            _compat.set_bc(b, self.bcs, x, -1.0)       # b = x - g = 0 on grip dofs
+        if not ok:
+            self.failed_evaluations += 1
+            b.set(np.nan)
+
+    def J(self, snes, x, A, P) -> None:
+        """Jacobian at ``x`` from the tangent fields (BC rows/cols identity). Collective."""
+        self._pull(x)
+        ok = self.update(tangent=True)
+        if not ok:
+            log.debug("tangent evaluation reported failed micro points")
+        with self.timings("assembly"):
+            A.zeroEntries()
+            fpetsc.assemble_matrix(A, self.a, bcs=self.bcs)
+            A.assemble()
+
+    # ------------------------------------------------------------------ reactions
+    def reactions(self) -> dict:
+        """Grip reactions (force the grip exerts on the body) from the residual action.
+
+        ``R_g,c = R(u; w)`` with ``w`` the indicator of grip g's component-c dofs; exact and
+        consistent with the discrete balance (notes §5). Needs the fields current at ``u``.
+        A node shared by two grips counts in both. Collective.
+
+        Returns:
+            dict grip name -> np.array([Rx, Ry]) (force unit).
+        """
+        self.update(tangent=False)
+        out = {}
+        with self.timings("assembly"):
+            for (name, c), form in self._R_forms.items():
+                out.setdefault(name, np.zeros(2))[c] = fem.assemble_scalar(form)
+        with self.timings("communication"):
+            keys = sorted(out)
+            vals = np.array([out[k] for k in keys]).reshape(-1)
+            tot = self.comm.allreduce(vals)
+        return {k: tot[2 * i: 2 * i + 2].copy() for i, k in enumerate(keys)}
+
+    def grip_displacements(self) -> dict:
+        """Prescribed grip displacement now: name -> [ux, uy] (NaN for free components)."""
+        out, it = {}, iter(self._bc_consts)
+        for g in self.grips:
+            d = np.full(2, np.nan)
+            for c in range(2):
+                if g.displacement[c] is not None:
+                    const, _ = next(it)
+                    d[c] = float(const.value)
+            out[g.name] = d
+        return out
+
+
+class MacroProblem(GripProblem):
+    """The FE² macro problem: fields from the micro models through a :class:`Coupler`.
+
+    Args:
+        V: displacement space (vector Lagrange on quads).
+        u: displacement Function on V.
+        coupler: the micro coupling (owns the quadrature fields).
+        grips: the displacement-controlled boundary parts.
+        jit_params: passed to the form compiler.
+
+    Collective: construction.
+    """
+
+    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], jit_params: dict | None = None):
+        self.coupler = coupler
+        v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+        self.R_ufl = residual_form(u, v, coupler.fields, coupler.rule)
+        self.K_ufl = jacobian_form(du, v, coupler.fields, coupler.rule)
+        self._setup(V, u, grips, coupler.comm, coupler.timings, jit_params)
+
+    def update(self, tangent: bool) -> bool:
+        return self.coupler.evaluate(tangent=tangent)
+
+    def invalidate(self) -> None:
+        self.coupler.invalidate()
+
+    @property
+    def stats(self):
+        """Micro work counters of this rank since :meth:`reset_stats`."""
+        return self.coupler.stats
+
+    def reset_stats(self) -> None:
+        self.coupler.stats = MicroStats()
+
+    def commit(self) -> None:
+        self.coupler.commit()
+
+    def rollback(self) -> None:
+        self.coupler.rollback()

@@ -1,0 +1,290 @@
+"""SNES wired by hand (notes §4) and load stepping with cut-back, growth and rollback.
+
+The load parameter ``lam`` runs from 0 to 1 and scales every grip displacement. A step that
+fails (SNES not converged, or a micro failure that the line search could not back out of) is
+rolled back (macro displacement and micro warm starts) and retried with a smaller increment;
+after ``max_cutbacks`` consecutive cut-backs, or below ``min_step``, the driver calls the
+failure hooks (which write the last converged state) and raises
+:class:`~fe2_dolfinx.errors.LoadStepError`.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..errors import LoadStepError
+from . import _compat
+from ._compat import PETSc
+from .problem import MacroProblem
+
+log = logging.getLogger(__name__)
+
+__all__ = ["LoadPath", "StepRecord", "MacroSolver", "DEFAULT_SNES_OPTIONS", "SNES_REASONS"]
+
+SNES_REASONS = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items()
+                if not k.startswith("_")}
+
+#: defaults under the solver's prefix; ``snes_linesearch_max_it`` small: each try is one micro
+#: sweep. Tolerances: rtol 1e-9 is ~sqrt(eps)*1e-1, well below any engineering need but
+#: reachable with the consistent tangent; stol 0 disables the step-length test (notes §4).
+DEFAULT_SNES_OPTIONS = {
+    "snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_linesearch_max_it": 4,
+    "snes_rtol": 1e-9, "snes_atol": 1e-10, "snes_stol": 0.0, "snes_max_it": 20,
+    "ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+}
+
+
+@dataclass(frozen=True)
+class LoadPath:
+    """Load stepping parameters (fractions of the full load, lam in [0, 1]).
+
+    Attributes:
+        initial_step: first increment of lam.
+        min_step: smallest increment before giving up.
+        max_step: largest increment.
+        growth: factor applied to the increment after an easy step.
+        grow_below: a step is easy if SNES needed at most this many iterations.
+        cutback: factor applied to the increment after a failed step.
+        max_cutbacks: consecutive cut-backs allowed before giving up.
+        predictor: ``"extrapolate"`` (linear in lam from the last two converged states) or
+            ``"previous"`` (last converged state with the new grip values).
+    """
+
+    initial_step: float = 0.1
+    min_step: float = 1e-4
+    max_step: float = 1.0
+    growth: float = 1.5
+    grow_below: int = 4
+    cutback: float = 0.5
+    max_cutbacks: int = 8
+    predictor: str = "extrapolate"
+
+    def __post_init__(self):
+        if not 0 < self.min_step <= self.initial_step <= 1:
+            raise ValueError(f"LoadPath: expected 0 < min_step <= initial_step <= 1, got "
+                             f"min_step={self.min_step}, initial_step={self.initial_step}")
+        if not self.initial_step <= self.max_step:
+            raise ValueError(f"LoadPath: expected max_step >= initial_step, got {self.max_step}")
+        if not self.growth >= 1 or not 0 < self.cutback < 1:
+            raise ValueError(f"LoadPath: expected growth >= 1 and 0 < cutback < 1, got "
+                             f"growth={self.growth}, cutback={self.cutback}")
+        if self.predictor not in ("extrapolate", "previous"):
+            raise ValueError(f"LoadPath.predictor: expected 'extrapolate' or 'previous', "
+                             f"got {self.predictor!r}")
+
+
+@dataclass
+class StepRecord:
+    """What happened in one accepted load step (rank-0 view; timings per rank).
+
+    Attributes:
+        step: 1-based index of the accepted step.
+        load: lam after the step.
+        dlam: the increment that converged.
+        snes_iterations: Newton iterations of the converged attempt.
+        reason: SNES converged reason name.
+        residual_history: |R| after each Newton iteration (first: the predictor).
+        cutbacks: failed attempts before this one.
+        micro_evaluations, micro_point_evaluations, micro_iterations: sums over all ranks and
+            all attempts of the step.
+        micro_max_iterations: max over points.
+        micro_failures: failed point evaluations (all ranks, all attempts).
+        reactions: grip name -> [Rx, Ry] (force unit).
+        grip_displacement: grip name -> [ux, uy] (NaN for free components).
+        timings: stage -> list of per-rank seconds spent in this step.
+        wall: seconds of wall time of the step (rank 0).
+    """
+
+    step: int
+    load: float
+    dlam: float
+    snes_iterations: int
+    reason: str
+    residual_history: list
+    cutbacks: int
+    micro_evaluations: int
+    micro_point_evaluations: int
+    micro_iterations: int
+    micro_max_iterations: int
+    micro_failures: int
+    reactions: dict
+    grip_displacement: dict
+    timings: dict
+    wall: float
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["reactions"] = {k: np.asarray(v).tolist() for k, v in self.reactions.items()}
+        d["grip_displacement"] = {k: [None if np.isnan(x) else float(x) for x in v]
+                                  for k, v in self.grip_displacement.items()}
+        return d
+
+
+class MacroSolver:
+    """Newton (PETSc SNES) with load stepping for a :class:`MacroProblem`.
+
+    Args:
+        problem: the macro problem.
+        path: load stepping parameters.
+        options: PETSc options (without prefix) merged over :data:`DEFAULT_SNES_OPTIONS`.
+        prefix: PETSc options prefix (distinct per solver object).
+
+    Hooks: ``on_step`` callables ``f(solver, record)`` run after each accepted step;
+    ``on_failure`` callables ``f(solver, message)`` run before :class:`LoadStepError` is raised
+    (the problem then holds the last converged state). Collective.
+    """
+
+    def __init__(self, problem: MacroProblem, path: LoadPath = LoadPath(),
+                 options: dict | None = None, prefix: str = "fe2_"):
+        self.problem, self.path, self.prefix = problem, path, prefix
+        comm = problem.comm
+        self.comm = comm
+        self.options = dict(DEFAULT_SNES_OPTIONS)
+        self.options.update(options or {})
+        opts = PETSc.Options()
+        for k, v in self.options.items():
+            opts[prefix + k] = v
+        snes = PETSc.SNES().create(comm)
+        snes.setOptionsPrefix(prefix)
+        snes.setFunction(problem.F, problem.b)
+        snes.setJacobian(problem.J, problem.A)
+        snes.setFromOptions()
+        self._hist: list = []
+        snes.setMonitor(lambda s, it, fnorm: self._hist.append(float(fnorm)))
+        self.snes = snes
+        self.x = _compat.petsc_vec(problem.u).copy()          # NOT u.vector itself (notes §4)
+        self.lam = 0.0
+        self.records: list[StepRecord] = []
+        self.on_step: list = []
+        self.on_failure: list = []
+        self.total_cutbacks = 0
+
+    # ------------------------------------------------------------------ one attempt
+    def _attempt(self, lam: float, u_old: np.ndarray, u_older: np.ndarray | None,
+                 lam_old: float, lam_older: float) -> tuple[int, int]:
+        prob = self.problem
+        u = prob.u
+        if self.path.predictor == "extrapolate" and u_older is not None and lam_old > lam_older:
+            s = (lam - lam_old) / (lam_old - lam_older)
+            u.x.array[:] = u_old + s * (u_old - u_older)
+        else:
+            u.x.array[:] = u_old
+        prob.set_load(lam)
+        _compat.petsc_vec(u).copy(self.x)
+        self._hist.clear()
+        try:
+            self.snes.solve(None, self.x)
+            reason = self.snes.getConvergedReason()
+        except PETSc.Error as exc:          # e.g. a factorisation failure (collective in PETSc)
+            log.debug("SNES raised %s", exc)
+            reason = -999
+        return reason, self.snes.getIterationNumber()
+
+    # ------------------------------------------------------------------ load path
+    def solve(self, target: float = 1.0) -> list[StepRecord]:
+        """Drive lam from its current value to ``target``. Collective.
+
+        Returns:
+            The records of the accepted steps of this call.
+
+        Raises:
+            LoadStepError: the cut-back budget is spent (after the failure hooks ran).
+        """
+        prob, path = self.problem, self.path
+        u = prob.u
+        tm = prob.timings
+        u_old = u.x.array.copy()
+        u_older, lam_older = None, self.lam
+        dlam = min(path.initial_step, path.max_step)
+        new = []
+        cut = 0
+        t_step, snap = time.perf_counter(), tm.snapshot()
+        prob.reset_stats()
+        # tolerance on reaching the target: far below any step (min_step >= 1e-12 in practice)
+        while self.lam < target - 1e-12:
+            trial = min(self.lam + dlam, target)
+            reason, its = self._attempt(trial, u_old, u_older, self.lam, lam_older)
+            if reason > 0:
+                with tm("communication"):
+                    self.x.copy(_compat.petsc_vec(u))
+                    u.x.scatter_forward()
+                prob.commit()
+                reactions = prob.reactions()
+                rec = self._record(trial, trial - self.lam, its, reason, cut, reactions,
+                                   time.perf_counter() - t_step, tm.since(snap))
+                u_older, lam_older = u_old, self.lam
+                u_old = u.x.array.copy()
+                self.lam = trial
+                self.records.append(rec)
+                new.append(rec)
+                self._log(rec)
+                for hook in self.on_step:
+                    hook(self, rec)
+                if its <= path.grow_below:
+                    dlam = min(dlam * path.growth, path.max_step)
+                cut = 0
+                t_step, snap = time.perf_counter(), tm.snapshot()
+                prob.reset_stats()
+            else:
+                cut += 1
+                self.total_cutbacks += 1
+                u.x.array[:] = u_old
+                u.x.scatter_forward()
+                prob.rollback()
+                if self.comm.rank == 0:
+                    log.info("  lam %.6g: SNES %s after %d iterations; cutting the step %.3g -> %.3g",
+                             trial, SNES_REASONS.get(reason, reason), its, dlam,
+                             dlam * path.cutback)
+                dlam *= path.cutback
+                if cut > path.max_cutbacks or dlam < path.min_step:
+                    msg = (f"load step from lam={self.lam:.6g} failed after {cut} cut-backs "
+                           f"(last increment {dlam / path.cutback:.3g}, min_step "
+                           f"{path.min_step:.3g}, max_cutbacks {path.max_cutbacks}); last "
+                           f"SNES reason {SNES_REASONS.get(reason, reason)}")
+                    prob.set_load(self.lam)          # back to the last converged state
+                    u.x.array[:] = u_old
+                    u.x.scatter_forward()
+                    prob.rollback()
+                    for hook in self.on_failure:
+                        hook(self, msg)
+                    raise LoadStepError(msg)
+        return new
+
+    # ------------------------------------------------------------------ records
+    def _record(self, lam, dlam, its, reason, cut, reactions, wall, timings) -> StepRecord:
+        st = self.problem.stats
+        loc = np.array([st.evaluations, st.point_evaluations, st.iterations, st.failures],
+                       dtype=np.int64)
+        with self.problem.timings("communication"):
+            tot = self.comm.allreduce(loc)
+            mx = self.comm.allreduce(st.max_iterations, op=_max_op())
+            per_rank = self.comm.allgather(timings)
+        return StepRecord(
+            step=len(self.records) + 1, load=float(lam), dlam=float(dlam),
+            snes_iterations=int(its), reason=str(SNES_REASONS.get(reason, reason)),
+            residual_history=list(self._hist), cutbacks=int(cut),
+            # sweeps are counted on every rank alike: the sum over ranks / size is the count
+            micro_evaluations=int(tot[0]) // self.comm.size,
+            micro_point_evaluations=int(tot[1]),
+            micro_iterations=int(tot[2]), micro_max_iterations=int(mx),
+            micro_failures=int(tot[3]), reactions=reactions,
+            grip_displacement=self.problem.grip_displacements(),
+            timings={k: [t[k] for t in per_rank] for k in timings}, wall=float(wall))
+
+    def _log(self, rec: StepRecord) -> None:
+        if self.comm.rank != 0:
+            return
+        res = rec.residual_history[-1] if rec.residual_history else float("nan")
+        forces = ", ".join(f"{k}=({v[0]:.6g}, {v[1]:.6g})" for k, v in rec.reactions.items())
+        log.info("step %d  lam %.6g  SNES its %d  |R| %.3e  micro its %d (max %d) fails %d  "
+                 "cut-backs %d  %s", rec.step, rec.load, rec.snes_iterations, res,
+                 rec.micro_iterations, rec.micro_max_iterations, rec.micro_failures,
+                 rec.cutbacks, forces)
+
+
+def _max_op():
+    from mpi4py import MPI
+    return MPI.MAX
