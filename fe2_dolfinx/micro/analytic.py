@@ -97,6 +97,8 @@ class NeoHookean:
         self.c_QF, self.c_PH, self.c_QH = float(c_QF), float(c_PH), float(c_QH)
         self.supports_Q = True
         self.supports_H = self.c_PH != 0.0 or self.c_QH != 0.0
+        # the synthetic terms are not objective (fixed directions, constant q0)
+        self.objective = not (self.c_QF or self.c_PH or self.c_QH or np.any(self.q0))
 
     def __repr__(self) -> str:
         return (f"NeoHookean(mu={self.mu}, lam={self.lam}, q0={self.q0.tolist()}, "

@@ -98,10 +98,17 @@ def test_inverted_point_reported_not_raised():
     assert np.all(np.isfinite(r.P)) and np.all(np.isfinite(r.dPdF))
 
 
-def test_conformance_checker_if_available():
+@pytest.mark.parametrize("full", [False, True])
+def test_conformance_checker(full):
     conf = pytest.importorskip("fe2_dolfinx.micro.conformance")
-    m = _full_model()
-    conf.check_micro_model(m, _random_kin(4), want=WANT_ALL)
+    m = _full_model() if full else NeoHookean(1.3, 2.1)
+    conf.check_micro_model(m, _random_kin(4, with_H=full), want=WANT_ALL)
+
+
+def test_registry_name():
+    reg = pytest.importorskip("fe2_dolfinx.micro.registry")
+    m = reg.create_model("neo-hookean", mu=2.0, lam=1.0, q0=[0.1, 0.0])
+    assert isinstance(m, NeoHookean) and m.mu == 2.0
 
 
 def test_no_dolfinx_import():

@@ -1,0 +1,226 @@
+"""Output as the run goes: XDMF fields, a CSV of grip force vs displacement, a JSON run record.
+
+* ``fields.xdmf`` (+ ``.h5``): displacement ``u`` (P1) and DG0 cell averages (area-weighted
+  over the Gauss points, i.e. the L2 projection onto DG0) of ``P``, ``cauchy``, ``Q`` and, when
+  the models provide extras, each extras array (e.g. ``Omega``, ``gamma``, ``gamma_xx``).
+* ``forces.csv``: one row per accepted step (rank 0 writes, flushed each step).
+* ``run.json``: scene, versions, git commit, per-step records (SNES and micro iterations,
+  failures, cut-backs, per-rank timings), rewritten after every step (rank 0).
+
+The writer's hooks are called by :class:`~fe2_dolfinx.macro.solver.MacroSolver` on every rank
+(collective: XDMF writes and reductions).
+"""
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import logging
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+from dolfinx import fem
+
+from . import _compat
+from .build import FE2Setup, bounding_box
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RunWriter", "provenance", "q_ratio"]
+
+
+def provenance() -> dict:
+    """Versions of the stack and the git commit of the package checkout (if any)."""
+    import dolfinx
+    import ffcx
+    import petsc4py
+    import ufl
+
+    from .. import __version__
+    info = {"fe2_dolfinx": __version__, "python": platform.python_version(),
+            "dolfinx": dolfinx.__version__, "ufl": ufl.__version__, "ffcx": ffcx.__version__,
+            "petsc4py": petsc4py.__version__, "numpy": np.__version__,
+            "host": platform.node()}
+    try:
+        import basix
+        info["basix"] = basix.__version__
+    except ImportError:                                   # pragma: no cover
+        pass
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+        if out.returncode == 0:
+            info["git_commit"] = out.stdout.strip()
+            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                    "--untracked-files=no"], capture_output=True, text=True,
+                                   timeout=10)
+            info["git_dirty"] = bool(dirty.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
+
+
+def q_ratio(S: FE2Setup, data: dict) -> float | None:
+    """‖Q‖ L / ‖P‖ (L2 norms over the domain, L the larger side of the bounding box).
+
+    The size of the averaging body-force term relative to the stress divergence it competes
+    with (Div P ~ ‖P‖ / L). None if Q is off. Collective.
+    """
+    if "Q" not in data:
+        return None
+    w = S.rule.areas()
+    loc = np.array([np.sum(w * np.sum(data["Q"] ** 2, axis=1)),
+                    np.sum(w * np.sum(data["P"] ** 2, axis=(1, 2)))])
+    tot = S.msh.comm.allreduce(loc)
+    lo, hi = bounding_box(S.msh)
+    L = float(np.max(hi - lo))
+    return float(np.sqrt(tot[0]) * L / np.sqrt(tot[1])) if tot[1] > 0 else float("nan")
+
+
+class RunWriter:
+    """Writes the run's outputs into ``outdir`` as it goes.
+
+    Args:
+        S: the wired run.
+        outdir: output folder (created).
+        scene: the scene as a JSON-serialisable dict (stored in run.json).
+        xdmf: write fields.xdmf.
+        extras: ask the models for extras (orientation, birefringence) at each written step.
+        every: write fields every ``every`` accepted steps (CSV/JSON every step).
+
+    Collective: construction, :meth:`on_step`, :meth:`on_failure`, :meth:`close`.
+    """
+
+    def __init__(self, S: FE2Setup, outdir, scene: dict | None = None, *, xdmf: bool = True,
+                 extras: bool = False, every: int = 1):
+        self.S, self.comm = S, S.msh.comm
+        self.outdir = Path(outdir)
+        self.rank0 = self.comm.rank == 0
+        if self.rank0:
+            self.outdir.mkdir(parents=True, exist_ok=True)
+        self.comm.barrier()
+        self.extras, self.every = bool(extras), max(1, int(every))
+        self.t0 = time.perf_counter()
+        self.record = {"scene": scene or {}, "provenance": provenance() if self.rank0 else {},
+                       "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+                       "mpi_size": self.comm.size, "status": "running", "steps": []}
+        self._dg0: dict = {}
+        self._xf = None
+        if xdmf:
+            self._xf = _compat.XDMFFile(self.comm, str(self.outdir / "fields.xdmf"), "w")
+            self._xf.write_mesh(S.msh)
+        self._csv = None
+        self._csv_writer = None
+        self._grips = [g.name for g in S.problem.grips]
+        if self.rank0:
+            self._csv = open(self.outdir / "forces.csv", "w", newline="")
+            self._csv_writer = csv.writer(self._csv)
+            head = ["step", "load"]
+            for g in self._grips:
+                head += [f"{g}_ux", f"{g}_uy", f"{g}_Rx", f"{g}_Ry"]
+            head += ["snes_iterations", "micro_iterations", "micro_failures", "cutbacks", "q_ratio"]
+            self._csv_writer.writerow(head)
+            self._csv.flush()
+
+    # ------------------------------------------------------------------ hooks
+    def on_step(self, solver, rec) -> None:
+        """After an accepted step: fields (every ``every``), CSV row, JSON. Collective."""
+        write_fields = self._xf is not None and rec.step % self.every == 0
+        data = self.S.coupler.point_data(extras=self.extras and write_fields)
+        qr = q_ratio(self.S, data)
+        if write_fields:
+            self._write_fields(data, rec.load)
+        d = rec.to_dict()
+        d["q_ratio"] = qr
+        self.record["steps"].append(d)
+        if self.rank0:
+            row = [rec.step, rec.load]
+            for g in self._grips:
+                row += list(rec.grip_displacement[g]) + list(rec.reactions[g])
+            row += [rec.snes_iterations, rec.micro_iterations, rec.micro_failures, rec.cutbacks,
+                    "" if qr is None else qr]
+            self._csv_writer.writerow(row)
+            self._csv.flush()
+        self._write_json()
+
+    def on_failure(self, solver, message: str) -> None:
+        """The load path failed: write the last converged state and the record. Collective."""
+        if self._xf is not None:
+            data = self.S.coupler.point_data(extras=self.extras)
+            self._write_fields(data, solver.lam)
+        self.record["status"] = "failed"
+        self.record["error"] = message
+        self._write_json()
+        self.close()
+
+    def finish(self) -> None:
+        """Mark the run completed, write the record and close the files. Collective."""
+        self.record["status"] = "completed"
+        self._write_json()
+        self.close()
+
+    def close(self) -> None:
+        """Close the XDMF and CSV files (idempotent). Collective."""
+        if self._xf is not None:
+            self._xf.close()
+            self._xf = None
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None
+
+    # ------------------------------------------------------------------ internals
+    def _write_json(self) -> None:
+        self.record["wall_s"] = time.perf_counter() - self.t0
+        tm = self.S.coupler.timings.snapshot()
+        self.record["timings_per_rank"] = self.comm.allgather(tm)
+        if self.rank0:
+            tmp = self.outdir / "run.json.tmp"
+            with open(tmp, "w") as f:
+                json.dump(self.record, f, indent=1, default=_jsonable)
+            os.replace(tmp, self.outdir / "run.json")
+
+    def _dg0_function(self, name: str, shape: tuple):
+        if name not in self._dg0:
+            dim = int(np.prod(shape)) if shape else 1
+            if shape == (2, 2):
+                V0 = fem.TensorFunctionSpace(self.S.msh, ("DG", 0), shape=(2, 2))
+            else:
+                V0 = _compat.dg0_space(self.S.msh, dim)
+            self._dg0[name] = fem.Function(V0, name=name)
+        return self._dg0[name]
+
+    def _write_fields(self, data: dict, t: float) -> None:
+        rule = self.S.rule
+        # the set of fields must agree on all ranks (a rank may hold no point of some region)
+        keys = sorted({k: None for ks in self.comm.allgather(
+            sorted((k, np.shape(v)[1:]) for k, v in data.items() if k != "F"))
+            for k in ks})
+        self._xf.write_function(self.S.u, t)
+        for name, shape in keys:
+            f = self._dg0_function(name, tuple(shape))
+            bs = f.function_space.dofmap.index_map_bs
+            val = data.get(name)
+            if val is None:
+                cell = np.full((rule.n_own_cells, bs), np.nan)
+            else:
+                cell = rule.cell_average(np.asarray(val, dtype=float)).reshape(-1, bs)
+            dofs = f.function_space.dofmap.list.array.reshape(-1)[: rule.n_own_cells]
+            arr = f.x.array.reshape(-1, bs)
+            arr[dofs] = cell
+            f.x.scatter_forward()
+            self._xf.write_function(f, t)
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    return str(o)
