@@ -175,12 +175,17 @@ class MacroSolver:
         prob.set_load(lam)
         _compat.petsc_vec(u).copy(self.x)
         self._hist.clear()
+        tm = prob.timings
+        snap, t0 = tm.snapshot(), time.perf_counter()
         try:
             self.snes.solve(None, self.x)
             reason = self.snes.getConvergedReason()
         except PETSc.Error as exc:          # e.g. a factorisation failure (collective in PETSc)
             log.debug("SNES raised %s", exc)
             reason = -999
+        # the linear solves (and SNES's own vector work) = time in SNES outside the callbacks
+        inside = sum(tm.since(snap).values())
+        tm.t["solve"] += max(time.perf_counter() - t0 - inside, 0.0)
         return reason, self.snes.getIterationNumber()
 
     # ------------------------------------------------------------------ load path

@@ -1,0 +1,133 @@
+"""Running a validated scene: mesh, regions, grips, solver, outputs. Collective.
+
+Imports dolfinx (through :mod:`fe2_dolfinx.macro`); the schema module does not.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SceneError
+from .schema import Scene
+
+log = logging.getLogger(__name__)
+
+__all__ = ["build_scene", "run_scene", "SceneRun"]
+
+
+@dataclass
+class SceneRun:
+    """A finished (or failed) scene run: the wiring, the writer and the step records."""
+
+    setup: object
+    writer: object
+    records: list
+
+
+def _mesh(scene: Scene, comm):
+    from ..macro import _compat
+    from ..macro.build import rectangle
+    m = scene.tables["mesh"]
+    if m["type"] == "rectangle":
+        return rectangle(comm, m["size"], m["divisions"], m["origin"]), None, None, {}
+    msh, ct, ft, names = _compat.read_gmsh(str(scene.mesh_file()), comm)
+    _compat.fix_coordinate_element(msh)
+    if msh.topology.cell_name() != "quadrilateral":
+        raise SceneError(f"scene.mesh.file: expected a quadrilateral mesh, got "
+                         f"{msh.topology.cell_name()} cells (recombine in gmsh)")
+    return msh, ct, ft, names
+
+
+def _facets(scene, msh, ft, names, bc, i):
+    from ..macro.build import side_facets
+    b = bc["boundary"]
+    sides = ("left", "right", "bottom", "top")
+    if ft is not None and b in names and names[b][0] == msh.topology.dim - 1:
+        return ft.indices[ft.values == names[b][1]]
+    if b in sides:                 # bounding-box side (rectangles, or gmsh without that name)
+        return side_facets(msh, b)
+    raise SceneError(f"scene.bcs[{i}].boundary: no physical curve named {b!r} in the mesh "
+                     f"(have {sorted(k for k, v in names.items() if v[0] == 1)})")
+
+
+def _cells(scene, rule, ct, names, reg, i):
+    from ..macro.build import cells_in_box
+    if reg["select"] == "all":
+        return np.arange(rule.n_own_cells)
+    if reg["select"] == "rest":
+        return None
+    if reg["box"] is not None:
+        (x0, y0), (x1, y1) = reg["box"]
+        return cells_in_box(rule, (min(x0, x1), min(y0, y1)), (max(x0, x1), max(y0, y1)))
+    p = reg["physical"]
+    if p not in names or names[p][0] != 2:
+        raise SceneError(f"scene.regions[{i}].physical: no physical surface named {p!r} "
+                         f"(have {sorted(k for k, v in names.items() if v[0] == 2)})")
+    return ct.indices[ct.values == names[p][1]]
+
+
+def build_scene(scene: Scene, comm):
+    """Wire the scene's run (mesh, regions, grips, solver). Collective."""
+    from ..macro.build import build_fe2
+    from ..macro.problem import Grip
+    from ..macro.quadrature import QuadratureRule
+    from ..macro.solver import LoadPath
+
+    if not scene.models:
+        raise SceneError("scene: models were not created (parse with create_models=True)")
+    msh, ct, ft, names = _mesh(scene, comm)
+    phys = scene.tables["physics"]
+    rule = QuadratureRule(msh, phys["quadrature_degree"])
+    regions = [(reg["name"], model, _cells(scene, rule, ct, names, reg, i))
+               for i, (reg, model) in enumerate(zip(scene.regions, scene.models))]
+    counts = comm.allreduce(np.array([0 if c is None else len(c) for _, _, c in regions]))
+    for (name, _, c), n in zip(regions, counts):
+        if c is not None and n == 0:
+            raise SceneError(f"scene.regions: region {name!r} selects no cell")
+    grips = [Grip(bc["name"], _facets(scene, msh, ft, names, bc, i), tuple(bc["displacement"]))
+             for i, bc in enumerate(scene.bcs)]
+    ld = dict(scene.tables["load"])
+    ld.pop("target")
+    S = build_fe2(msh, regions, grips, use_Q=phys["use_Q"], use_H=phys["higher_order"],
+                  quadrature_degree=phys["quadrature_degree"],
+                  snes_options=scene.snes_options(), load_path=LoadPath(**ld),
+                  prefix=scene.tables["solver"]["prefix"], warm_start=phys["warm_start"])
+    return S
+
+
+def _scene_record(scene: Scene) -> dict:
+    models = []
+    for reg, m in zip(scene.regions, scene.models):
+        d = {"region": reg["name"], "model": reg["model"], "repr": repr(m)}
+        net = getattr(m, "network", None)
+        if net is not None and getattr(net, "meta", None):
+            d["network_meta"] = net.meta
+        models.append(d)
+    return {"file": str(scene.path) if scene.path else None, "input": scene.raw,
+            "models": models}
+
+
+def run_scene(scene: Scene, comm, outdir=None) -> SceneRun:
+    """Run a scene to its target load, writing outputs as it goes. Collective.
+
+    Raises:
+        LoadStepError: the load path failed (outputs hold the last converged state).
+    """
+    from ..macro.io import RunWriter
+    S = build_scene(scene, comm)
+    out = scene.tables["output"]
+    writer = RunWriter(S, outdir or scene.output_dir(), _scene_record(scene), xdmf=out["xdmf"],
+                       extras=out["extras"], every=out["every"])
+    S.solver.on_step.append(writer.on_step)
+    S.solver.on_failure.append(writer.on_failure)
+    if comm.rank == 0:
+        log.info("scene %s: %d cells, %d Gauss points, %d ranks, regions %s, Q %s, H %s",
+                 scene.name, S.msh.topology.index_map(2).size_global,
+                 S.msh.topology.index_map(2).size_global * S.rule.nq, comm.size,
+                 [r["name"] for r in scene.regions], scene.tables["physics"]["use_Q"],
+                 scene.tables["physics"]["higher_order"])
+    records = S.solver.solve(scene.tables["load"]["target"])
+    writer.finish()
+    return SceneRun(S, writer, records)
