@@ -110,6 +110,7 @@ class RunWriter:
                        "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
                        "mpi_size": self.comm.size, "status": "running", "steps": []}
         self._dg0: dict = {}
+        self._last_t = None
         self._xf = None
         if xdmf:
             self._xf = _compat.XDMFFile(self.comm, str(self.outdir / "fields.xdmf"), "w")
@@ -150,7 +151,7 @@ class RunWriter:
 
     def on_failure(self, solver, message: str) -> None:
         """The load path failed: write the last converged state and the record. Collective."""
-        if self._xf is not None:
+        if self._xf is not None and self._last_t != solver.lam:   # not yet written (every > 1)
             data = self.S.coupler.point_data(extras=self.extras)
             self._write_fields(data, solver.lam)
         self.record["status"] = "failed"
@@ -201,6 +202,7 @@ class RunWriter:
             sorted((k, np.shape(v)[1:]) for k, v in data.items() if k != "F"))
             for k in ks})
         self._xf.write_function(self.S.u, t)
+        self._last_t = t
         for name, shape in keys:
             f = self._dg0_function(name, tuple(shape))
             bs = f.function_space.dofmap.index_map_bs

@@ -1,0 +1,86 @@
+"""Load stepping: cut-back and rollback after micro failures; LoadStepError when the budget is spent.
+
+The micro failures are manufactured by wrapping the analytic model: a point "fails" when its F
+is too far from its warm-start state (like a micro Newton that cannot converge from a far
+start), or beyond a stretch limit (a hard failure no step size cures).
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dolfinx")
+
+from dolfinx import fem  # noqa: E402
+from mpi4py import MPI  # noqa: E402
+
+from fe2_dolfinx.errors import LoadStepError  # noqa: E402
+from fe2_dolfinx.macro.io import RunWriter  # noqa: E402
+from fe2_dolfinx.macro.reference import NeoHookeanUFLProblem  # noqa: E402
+from fe2_dolfinx.macro.solver import LoadPath, MacroSolver  # noqa: E402
+from fe2_dolfinx.micro.analytic import NeoHookean  # noqa: E402
+from fe2_dolfinx.micro.protocol import ArrayState  # noqa: E402
+from macro_helpers import TIGHT, setup_strip  # noqa: E402
+
+pytestmark = pytest.mark.mpi
+
+
+class Picky:
+    """NeoHookean whose points fail if F moved more than ``jump`` from the state, or F_xx > cap."""
+
+    name, supports_Q, supports_H = "picky", True, False
+
+    def __init__(self, jump=np.inf, cap=np.inf):
+        self.inner, self.jump, self.cap = NeoHookean(1.0, 2.0), jump, cap
+
+    def initial_state(self, n):
+        return ArrayState(n, {"F": np.tile(np.eye(2), (n, 1, 1))})
+
+    def evaluate(self, kin, state, want):
+        r = self.inner.evaluate(kin, ArrayState(kin.n, {}), want)
+        far = np.abs(kin.F - state["F"]).max(axis=(1, 2)) > self.jump
+        r.converged = r.converged & ~far & (kin.F[:, 0, 0] <= self.cap)
+        r.state = ArrayState(kin.n, {"F": kin.F.copy()})
+        return r
+
+
+def test_cutback_recovers_and_matches_reference():
+    comm = MPI.COMM_WORLD
+    path = LoadPath(initial_step=1.0, min_step=1e-3, predictor="previous")
+    S = setup_strip(comm, Picky(jump=0.12), ux=0.9, path=path, prefix="cut_",
+                    warm_start="committed")
+    recs = S.solver.solve()
+    assert S.solver.total_cutbacks >= 1 and recs[0].cutbacks >= 1
+    assert recs[-1].load == 1.0
+    # the rollback left no trace: the answer equals the plain UFL solve at the same load
+    u = fem.Function(S.V)
+    ref = MacroSolver(NeoHookeanUFLProblem(S.V, u, S.problem.grips, S.rule, 1.0, 2.0),
+                      LoadPath(initial_step=0.25), dict(TIGHT), prefix="cutref_")
+    rr = ref.solve()[-1]
+    np.testing.assert_allclose(recs[-1].reactions["right"], rr.reactions["right"], rtol=1e-10,
+                               atol=1e-12)
+    # committed micro state = F at the converged solution
+    F, _ = S.coupler.kinematics()
+    np.testing.assert_array_equal(S.coupler.regions[0].committed["F"], F)
+
+
+def test_budget_spent_raises_after_writing_last_state(tmp_out):
+    comm = MPI.COMM_WORLD
+    path = LoadPath(initial_step=0.25, min_step=0.01, max_cutbacks=3)
+    S = setup_strip(comm, Picky(cap=1.2), ux=0.9, path=path, prefix="fail_")
+    w = RunWriter(S, tmp_out, {"test": True}, xdmf=True)
+    S.solver.on_step.append(w.on_step)
+    S.solver.on_failure.append(w.on_failure)
+    with pytest.raises(LoadStepError, match="cut-backs"):
+        S.solver.solve()
+    lam = S.solver.lam
+    assert 0 < lam < 1
+    comm.barrier()
+    rec = json.load(open(tmp_out / "run.json"))
+    assert rec["status"] == "failed" and "cut-backs" in rec["error"]
+    assert rec["steps"][-1]["load"] == lam
+    # u holds the last converged state again: its reactions are those of the last record
+    R = S.problem.reactions()
+    np.testing.assert_allclose(R["right"], S.solver.records[-1].reactions["right"], rtol=1e-12)
