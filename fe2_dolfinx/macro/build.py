@@ -91,7 +91,8 @@ class FE2Setup:
 def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = False,
               use_H: bool = False, quadrature_degree: int = 2, snes_options: dict | None = None,
               load_path: LoadPath = LoadPath(), prefix: str = "fe2_",
-              warm_start: str = "latest", jit_params: dict | None = None) -> FE2Setup:
+              warm_start: str = "latest", jit_params: dict | None = None,
+              q_tangent: bool = True) -> FE2Setup:
     """Wire an FE² run. Collective (every rank calls it with the same arguments apart from
     rank-local cell lists).
 
@@ -106,6 +107,7 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
         load_path: load stepping parameters.
         prefix: PETSc options prefix.
         warm_start: micro warm start policy (see :mod:`~fe2_dolfinx.macro.coupling`).
+        q_tangent: include Q's tangent in the Jacobian (False: convergence studies only).
     """
     _compat.quiet_jit_logging()
     _compat.fix_coordinate_element(msh)
@@ -124,6 +126,6 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
         regs.append(Region(name, model, points_of_cells(rule, cells)))
     coupler = Coupler(u, rule, regs, msh.comm, use_Q=use_Q, use_H=use_H,
                       warm_start=warm_start, timings=timings)
-    problem = MacroProblem(V, u, coupler, grips, jit_params)
+    problem = MacroProblem(V, u, coupler, grips, jit_params, q_tangent)
     solver = MacroSolver(problem, load_path, snes_options, prefix)
     return FE2Setup(msh, V, u, rule, coupler, problem, solver)

@@ -66,8 +66,12 @@ def residual_form(u, v, fields: dict, rule: QuadratureRule):
     return R
 
 
-def jacobian_form(du, v, fields: dict, rule: QuadratureRule):
-    """K(du; v) from the tangent fields present in ``fields`` (see module docstring)."""
+def jacobian_form(du, v, fields: dict, rule: QuadratureRule, q_tangent: bool = True):
+    """K(du; v) from the tangent fields present in ``fields`` (see module docstring).
+
+    ``q_tangent=False`` leaves out the dQ/dF and dQ/dH terms (an inconsistent Jacobian, kept
+    only to measure what Q's tangent does to Newton convergence).
+    """
     i, J, k, L, M = ufl.indices(5)
     gdu, gv = ufl.grad(du), ufl.grad(v)
     A = as_tensor_flat(fields["dPdF"], FIELD_SHAPES["dPdF"])
@@ -77,10 +81,10 @@ def jacobian_form(du, v, fields: dict, rule: QuadratureRule):
     if "dPdH" in fields:
         B = as_tensor_flat(fields["dPdH"], FIELD_SHAPES["dPdH"])
         K += B[i, J, k, L, M] * hdu[k, L, M] * gv[i, J] * rule.dx
-    if "dQdF" in fields:
+    if "dQdF" in fields and q_tangent:
         C = as_tensor_flat(fields["dQdF"], FIELD_SHAPES["dQdF"])
         K += C[i, k, L] * gdu[k, L] * v[i] * rule.dx
-    if "dQdH" in fields:
+    if "dQdH" in fields and q_tangent:
         D = as_tensor_flat(fields["dQdH"], FIELD_SHAPES["dQdH"])
         K += D[i, k, L, M] * hdu[k, L, M] * v[i] * rule.dx
     return K

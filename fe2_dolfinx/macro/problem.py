@@ -197,15 +197,17 @@ class MacroProblem(GripProblem):
         coupler: the micro coupling (owns the quadrature fields).
         grips: the displacement-controlled boundary parts.
         jit_params: passed to the form compiler.
+        q_tangent: include Q's tangent in the Jacobian (False only for convergence studies).
 
     Collective: construction.
     """
 
-    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], jit_params: dict | None = None):
+    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], jit_params: dict | None = None,
+                 q_tangent: bool = True):
         self.coupler = coupler
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.R_ufl = residual_form(u, v, coupler.fields, coupler.rule)
-        self.K_ufl = jacobian_form(du, v, coupler.fields, coupler.rule)
+        self.K_ufl = jacobian_form(du, v, coupler.fields, coupler.rule, q_tangent)
         self._setup(V, u, grips, coupler.comm, coupler.timings, jit_params)
 
     def update(self, tangent: bool) -> bool:

@@ -20,10 +20,10 @@ from macro_helpers import smooth_field, strip_grips  # noqa: E402
 pytestmark = pytest.mark.mpi
 
 
-def fd_check(S, h=1e-6):
+def fd_check(S, h=1e-6, amp=0.08):
     """Relative error |K d - (R(x+hd) - R(x-hd))/2h| / |K d| for a smooth direction d."""
     prob = S.problem
-    S.u.interpolate(lambda X: smooth_field(X, 0.08))
+    S.u.interpolate(lambda X: smooth_field(X, amp))
     prob.set_load(1.0)                     # iterate satisfies the grip values
     x = _compat.petsc_vec(S.u).copy()
     d = x.duplicate()
