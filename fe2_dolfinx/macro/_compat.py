@@ -155,8 +155,7 @@ def read_gmsh(path: str, comm, rank: int = 0, gdim: int = 2):
     import gmsh
     from dolfinx.io import gmshio          # explicit import needed in 0.5.2
 
-    if not gmsh.isInitialized():
-        gmsh.initialize()
+    gmsh.initialize()      # gmsh 4.8 has no isInitialized(); finalize() below pairs with it
     gmsh.option.setNumber("General.Terminal", 0)
     names = {}
     try:
