@@ -114,7 +114,8 @@ def _rel(a, b):
 def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: Want | None = None,
                       with_Q: bool | None = None,
                       rtol: float = 1e-5, h: float = 1e-5, check_batch: bool = True,
-                      rotation_angle: float = 0.7, raise_on_failure: bool = True) -> ConformanceReport:
+                      rotation_angle: float = 0.7, check_objectivity: bool | None = None,
+                      raise_on_failure: bool = True) -> ConformanceReport:
     """Run the contract checks on ``model`` at the points of ``kin`` (see module docstring).
 
     Args:
@@ -128,6 +129,8 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: W
         rtol: relative tolerance of tangents (to the largest entry), objectivity and batching.
         h: finite-difference step.
         check_batch: also compare batch against one-by-one evaluation.
+        check_objectivity: check objectivity (default: the model's ``objective`` attribute,
+            True if absent; verification doubles with a fixed body force set it False).
         raise_on_failure: raise AssertionError listing the failures (else just report).
 
     Returns:
@@ -181,19 +184,22 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: W
         rep.errors[name] = e
         if e > rtol:
             rep.failures.append(f"{name}: relative error {e:.2e} against finite differences exceeds {rtol:.1e}")
+    if check_objectivity is None:
+        check_objectivity = bool(getattr(model, "objective", True))
     # objectivity
-    R = random_rotation(rotation_angle)
-    HR = None if kin.H is None else np.einsum("ij,pjKL->piKL", R, kin.H)
-    rr = model.evaluate(Kinematics(np.einsum("ij,pjK->piK", R, kin.F), HR), state, Want(False, with_Q))
-    e = _rel(rr.P, np.einsum("ij,pjK->piK", R, r.P))
-    rep.errors["objectivity_P"] = e
-    if e > rtol:
-        rep.failures.append(f"objectivity: P(RF) differs from R P(F) by {e:.2e} relative")
-    if with_Q:
-        e = _rel(rr.Q, np.einsum("ij,pj->pi", R, r.Q)) if np.max(np.abs(r.Q)) > 0 else 0.0
-        rep.errors["objectivity_Q"] = e
+    if check_objectivity:
+        R = random_rotation(rotation_angle)
+        HR = None if kin.H is None else np.einsum("ij,pjKL->piKL", R, kin.H)
+        rr = model.evaluate(Kinematics(np.einsum("ij,pjK->piK", R, kin.F), HR), state, Want(False, with_Q))
+        e = _rel(rr.P, np.einsum("ij,pjK->piK", R, r.P))
+        rep.errors["objectivity_P"] = e
         if e > rtol:
-            rep.failures.append(f"objectivity: Q(RF) differs from R Q(F) by {e:.2e} relative")
+            rep.failures.append(f"objectivity: P(RF) differs from R P(F) by {e:.2e} relative")
+        if with_Q:
+            e = _rel(rr.Q, np.einsum("ij,pj->pi", R, r.Q)) if np.max(np.abs(r.Q)) > 0 else 0.0
+            rep.errors["objectivity_Q"] = e
+            if e > rtol:
+                rep.failures.append(f"objectivity: Q(RF) differs from R Q(F) by {e:.2e} relative")
     # batch = one by one
     if check_batch and n > 1:
         worst = 0.0

@@ -37,6 +37,8 @@ __all__ = ["NetworkTopology", "NetworkMechanics", "NewtonOptions", "EquilibriumR
            "solve_equilibrium", "condense", "TWO_PI"]
 
 TWO_PI = 2.0 * np.pi
+#: reference angle (rad) below which two segments at a node count as overlapping
+DEGENERATE_ANGLE = 1e-6
 _R = np.array([[0.0, -1.0], [1.0, 0.0]])  # rotation by +90°
 
 
@@ -80,6 +82,13 @@ class NetworkTopology:
         self.nf = len(self.fdofs)
         self.triples, self.theta0 = self._angular_triples() if rotation != "none" else (
             np.zeros((0, 3), np.int64), np.zeros(0))
+        # Pairs of (nearly) overlapping segments at a node (θ0 ≈ 0, seen in traced networks)
+        # cannot be told apart from a crossing: they get no barrier and no crossing check.
+        self.degenerate = (self.theta0 < DEGENERATE_ANGLE) | (self.theta0 > TWO_PI - DEGENERATE_ANGLE)
+        if np.any(self.degenerate):
+            log.warning("%d angular pair(s) with reference angle below %.0e rad (overlapping "
+                        "segments): no crossing barrier for them", int(self.degenerate.sum()),
+                        DEGENERATE_ANGLE)
         self._build_patterns()
 
     # ---------------------------------------------------------------- angular pairs
@@ -260,7 +269,7 @@ class NetworkMechanics:
         t = topo.triples
         if len(t) and self.angular is not None:
             gtri, Ktri, th = self._angular(x, need_K, theta_ref)
-            valid = np.all((th > 0) & (th < TWO_PI), axis=1)
+            valid = np.all(((th > 0) & (th < TWO_PI)) | topo.degenerate, axis=1)
         else:
             gtri, Ktri = np.zeros((n, 0, 6)), np.zeros((n, 0, 6, 6))
             th, valid = np.zeros((n, 0)), np.ones(n, bool)
@@ -284,12 +293,14 @@ class NetworkMechanics:
         # also in the chord model, where a chord force cannot hold two nearly parallel
         # segments of unequal length apart (it turns axial).
         if isinstance(self.angular, AngularSpring):
+            tb = np.where(topo.degenerate, 0.0,
+                          np.minimum(self.angular.theta_barrier, 0.5 * topo.theta0))
             if topo.rotation == "energy":
-                M, dM = self.angular.moment(th, topo.theta0, barrier_K=self.barrier_K)
+                M, dM = self.angular.moment(th, topo.theta0, barrier_K=self.barrier_K, theta_b=tb)
                 Mb = dMb = None
             else:
                 M, dM = self.angular.spring(th, topo.theta0)
-                Mb, dMb = self.angular.barrier(th, self.barrier_K)
+                Mb, dMb = self.angular.barrier(th, self.barrier_K, tb)
         else:
             M, dM = self.angular.moment(th, topo.theta0)
             Mb = dMb = None
@@ -575,7 +586,8 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
         mu: relative regularisation of K_ii (for floppy networks).
 
     Returns:
-        (dxi, dfb, g): (n, nf, n_modes), (n, 2 n_b, n_modes), and the internal force (n, ndof).
+        (dxi, dfb, g, ok): (n, nf, n_modes), (n, 2 n_b, n_modes), the internal force
+        (n, ndof) and (n,) False where the condensation failed (singular or invalid state).
     """
     topo = mech.topo
     n = x.shape[0]
@@ -593,26 +605,39 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
     if need_dcap:
         dgc = ev["dg_dcap"]
         rhs += dgc[:, topo.fdofs, None] * dcap[:, None, :]
+    ok = np.all(np.isfinite(ev["g"]), axis=1)
     if nfd:
-        vals = V["ii"]
+        vals = V["ii"].copy()
+        kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
         if mu:
-            kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
-            vals = vals.copy()
             vals[:, topo.diag_ii] += mu * kscale
+        vals[~ok] = 0.0
+        vals[np.ix_(np.flatnonzero(~ok), topo.diag_ii)] = 1.0   # keep the block factorisable
+        rhs[~ok] = 0.0
         try:
             lu = _factorize(topo.block_diag(vals))
+            sol = np.asarray(lu.solve(np.ascontiguousarray(rhs.reshape(n * nfd, m)))).reshape(n, nfd, m)
         except RuntimeError:
-            kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
-            vals = vals.copy()
-            vals[:, topo.diag_ii] += 1e-10 * kscale
-            lu = _factorize(topo.block_diag(vals))
-        sol = lu.solve(np.ascontiguousarray(rhs.reshape(n * nfd, m)))
-        dxi = -np.asarray(sol).reshape(n, nfd, m)
+            # singular somewhere: point by point, with a tiny shift for floppy networks; a point
+            # that still fails gets NaN sensitivities and is reported by the caller
+            sol = np.full((n, nfd, m), np.nan)
+            for p in np.flatnonzero(ok):   # failure path only, not the hot path
+                A = topo.block_matrix("ii", vals[p]).tocsc()
+                for shift in (0.0, 1e-10, 1e-7):
+                    try:
+                        lu = _factorize(A + shift * kscale * sp.identity(nfd, format="csc"))
+                        sol[p] = lu.solve(np.ascontiguousarray(rhs[p]))
+                        break
+                    except RuntimeError:
+                        continue
+        dxi = -sol
     else:
         dxi = np.zeros((n, 0, m))
+    ok &= np.all(np.isfinite(dxi), axis=(1, 2))
+    dxi[~ok] = 0.0
     dfb = KbbM
     if nfd:
         dfb += np.asarray(topo.block_diag(V["bi"], "bi", "csr") @ dxi.reshape(n * nfd, m)).reshape(n, nbd, m)
     if need_dcap:
         dfb += ev["dg_dcap"][:, topo.bdofs, None] * dcap[:, None, :]
-    return dxi, dfb, ev["g"]
+    return dxi, dfb, ev["g"], ok

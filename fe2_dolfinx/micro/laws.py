@@ -173,21 +173,26 @@ class AngularSpring(AngularLaw):
         theta = np.asarray(theta, dtype=float)
         return self.K * (theta - theta0), np.full_like(theta, self.K)
 
-    def barrier(self, theta, barrier_K=None):
-        """The crossing barrier alone (a moment from the energy ``K_b ln²(θ/θ_b)``, θ < θ_b)."""
+    def barrier(self, theta, barrier_K=None, theta_b=None):
+        """The crossing barrier alone (a moment from the energy ``K_b ln²(θ/θ_b)``, θ < θ_b).
+
+        ``theta_b`` (array like theta) overrides ``theta_barrier`` per pair (the solver uses
+        ``min(theta_barrier, θ0/2)`` so that no pair starts inside its barrier); a pair with
+        θ_b = 0 has no barrier.
+        """
         theta = np.asarray(theta, dtype=float)
         Kb = self.barrier_K if self.barrier_K is not None else barrier_K
-        tb = self.theta_barrier
-        if not (tb > 0 and Kb):
+        tb = self.theta_barrier if theta_b is None else np.asarray(theta_b, dtype=float)
+        if not (np.any(tb > 0) and Kb):
             return np.zeros_like(theta), np.zeros_like(theta)
-        below = theta < tb
-        th = np.where(below, np.maximum(theta, 1e-150), tb)   # θ ≤ 0 (crossed) gives huge values
-        lg = np.log(tb / th)
+        below = (theta < tb) & (tb > 0)
+        th = np.where(below, np.maximum(theta, 1e-150), 1.0)   # θ ≤ 0 (crossed) gives huge values
+        lg = np.log(np.where(below, tb, 1.0) / th)
         return (np.where(below, -2.0 * Kb * lg / th, 0.0),
                 np.where(below, 2.0 * Kb * (1.0 + lg) / (th * th), 0.0))
 
-    def moment(self, theta, theta0, barrier_K=None):
+    def moment(self, theta, theta0, barrier_K=None, theta_b=None):
         """Spring plus barrier: ``(m, dm/dθ)``."""
         m, dm = self.spring(theta, theta0)
-        mb, dmb = self.barrier(theta, barrier_K)
+        mb, dmb = self.barrier(theta, barrier_K, theta_b)
         return m + mb, dm + dmb

@@ -85,6 +85,8 @@ class NetworkRVE:
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
         store_sensitivities: keep dx_free/dθ (float32) in the state for the first-order predictor.
+        max_substeps: largest number of continuation substeps tried for a point that fails
+            (2, 4, ... up to this; 1 disables).
         q_form: "objective" (derived, ``docs/theory.md`` §5; Q = 0 without H) or "paper"
             (eq. 13 read literally with the full displacement gradient; not objective).
     """
@@ -99,6 +101,7 @@ class NetworkRVE:
     newton: NewtonOptions = field(default_factory=NewtonOptions)
     store_sensitivities: bool = True
     q_form: str = "objective"
+    max_substeps: int = 8
     name: str = "network"
 
     supports_Q = True
@@ -200,6 +203,99 @@ class NetworkRVE:
                 a[..., 4:] = (0.5 * (hh + np.swapaxes(hh, -1, -2))).reshape(a.shape[:-1] + (8,))
         return dw, dc
 
+    def _initial_guess(self, F, H, theta, state, idx, predictor=True):
+        """Positions (k, N, 2) for points ``idx``: boundary driven by (F, H); free nodes from the
+        state plus the first-order predictor (eq. 30-31), limited to twice the largest boundary
+        move (a floppy network's sensitivities can be huge). Without predictor (or without
+        sensitivities), the committed configuration mapped by the incremental homogeneous
+        deformation ``F F_old⁻¹`` (keeps short segments from being flipped by the boundary)."""
+        topo = self.topo
+        Fi, Hi = F[idx], None if H is None else H[idx]
+        x = self._positions(Fi, Hi, self.network.nodes - CENTER)
+        x[:, topo.bnodes] = self._positions(Fi, Hi, self.Y_b)
+        Fo = np.eye(2) + state["theta"][idx][:, :4].reshape(-1, 2, 2)
+        inc = np.einsum("pij,pjk->pik", Fi, np.linalg.inv(Fo))
+        xo = state["x"][idx].reshape(len(idx), -1, 2)
+        xf = (CENTER + np.einsum("pij,pbj->pbi", inc, xo - CENTER)).reshape(len(idx), -1)
+        if not predictor:
+            x[:, topo.fnodes] = xf.reshape(len(xf), -1, 2)
+            return x
+        xf = state["x"][idx].copy()
+        has_Y = state["has_Y"][idx]
+        if self.store_sensitivities and np.any(has_Y):
+            dth = theta[idx][has_Y] - state["theta"][idx][has_Y]
+            dx = np.einsum("pfm,pm->pf", state["Y"][idx][has_Y].astype(float), dth)
+            dx[~np.isfinite(dx)] = 0.0
+            Fo = np.eye(2) + state["theta"][idx][has_Y, :4].reshape(-1, 2, 2)
+            move = np.max(np.abs(np.einsum("pij,bj->pbi", Fi[has_Y] - Fo, self.Y_b)), axis=(1, 2))
+            big = np.max(np.abs(dx), axis=1, initial=0.0)
+            lim = 2.0 * move + 1e-12
+            dx *= np.minimum(1.0, lim / np.maximum(big, 1e-300))[:, None]
+            xf[has_Y] += dx
+        if np.any(~has_Y):
+            xf[~has_Y] = (CENTER + np.einsum("pij,pbj->pbi", inc[~has_Y], xo[~has_Y] - CENTER)).reshape(-1, topo.nf)
+        x[:, topo.fnodes] = xf.reshape(len(xf), -1, 2)
+        return x
+
+    def _solve(self, F, H, theta, cap, state):
+        """Equilibrium at (F, H) for all points, with fall-backs for the points that fail:
+        (1) restart from the committed configuration mapped by the incremental deformation
+        (no predictor), (2) continuation
+        from the state's drive in 2, 4, ... ``max_substeps`` equal substeps."""
+        n = F.shape[0]
+        topo = self.topo
+        idx = np.arange(n)
+        angles = state["angles"].astype(float)
+        eq = solve_equilibrium(self.mech, self._initial_guess(F, H, theta, state, idx), cap,
+                               self.newton, theta_ref=angles)
+        eq.substeps = np.ones(n, int)
+
+        def merge(sel, sub):
+            for k in ("x", "converged", "residual", "barrier", "theta"):
+                getattr(eq, k)[sel] = getattr(sub, k)
+            eq.iterations[sel] += sub.iterations
+            eq.factorizations += sub.factorizations
+
+        bad = np.flatnonzero(~eq.converged)
+        if len(bad) and np.any(state["has_Y"][bad]):
+            x2 = self._initial_guess(F, H, theta, state, bad, predictor=False)
+            merge(bad, solve_equilibrium(self.mech, x2, None if cap is None else cap[bad],
+                                         self.newton, theta_ref=angles[bad]))
+        k = 2
+        while k <= self.max_substeps:
+            bad = np.flatnonzero(~eq.converged)
+            if len(bad) == 0:
+                break
+            th0, th1 = state["theta"][bad], theta[bad]
+            sub_state = state.take(bad)
+            ok = np.ones(len(bad), bool)
+            for j in range(1, k + 1):
+                thj = th0 + (th1 - th0) * (j / k)
+                Fj = np.eye(2) + thj[:, :4].reshape(-1, 2, 2)
+                Hj = None if H is None else thj[:, 4:].reshape(-1, 2, 2, 2)
+                capj = self._caps(Fj)[0]
+                xj = self._initial_guess(Fj, Hj, thj, sub_state, np.arange(len(bad)), predictor=False)
+                ej = solve_equilibrium(self.mech, xj, capj, self.newton,
+                                       theta_ref=sub_state["angles"].astype(float))
+                eq.iterations[bad] += ej.iterations
+                eq.factorizations += ej.factorizations
+                ok &= ej.converged
+                arr = dict(sub_state.arrays)
+                arr["x"] = np.where(ej.converged[:, None], ej.x[:, topo.fnodes].reshape(len(bad), -1),
+                                    arr["x"])
+                arr["theta"] = np.where(ej.converged[:, None], thj, arr["theta"])
+                arr["angles"] = np.where(ej.converged[:, None], ej.theta.astype(np.float32), arr["angles"])
+                sub_state = ArrayState(len(bad), arr)
+            good = bad[ok]
+            if len(good):
+                # ej is the final substep (j = k), at the target drive
+                sel = ok
+                for key in ("x", "converged", "residual", "barrier", "theta"):
+                    getattr(eq, key)[good] = getattr(ej, key)[sel]
+            eq.substeps[bad] = k
+            k *= 2
+        return eq
+
     def evaluate(self, kin: Kinematics, state: ArrayState, want: Want = Want()) -> MicroResponse:
         t0 = time.perf_counter()
         n = kin.n
@@ -210,32 +306,8 @@ class NetworkRVE:
         theta[:, :4] = (F - np.eye(2)).reshape(n, 4)
         if with_H:
             theta[:, 4:] = H.reshape(n, 8)
-        # boundary positions and initial guess (first-order predictor, eq. 30-31)
-        xb = self._positions(F, H, self.Y_b)
-        x = self._positions(F, H, self.network.nodes - CENTER)
-        x[:, topo.bnodes] = xb
-        xf = state["x"].copy()
-        has_Y = state["has_Y"]
-        if self.store_sensitivities and np.any(has_Y):
-            dth = theta - state["theta"]
-            xf[has_Y] += np.einsum("pfm,pm->pf", state["Y"][has_Y].astype(float), dth[has_Y])
-        if np.any(~has_Y):
-            xf[~has_Y] = self._positions(F[~has_Y], None if H is None else H[~has_Y], self.Y_f).reshape(-1, topo.nf)
-        x[:, topo.fnodes] = xf.reshape(n, -1, 2)
         cap, dcap_dF = self._caps(F)
-        angles = state["angles"].astype(float)
-        eq = solve_equilibrium(self.mech, x, cap, self.newton, theta_ref=angles)
-        if np.any(~eq.converged) and np.any(has_Y):
-            # predictor overshoot: retry those points from the committed interior positions
-            retry = ~eq.converged
-            x2 = x[retry].copy()
-            x2[:, topo.fnodes] = state["x"][retry].reshape(int(retry.sum()), -1, 2)
-            eq2 = solve_equilibrium(self.mech, x2, None if cap is None else cap[retry],
-                                    self.newton, theta_ref=angles[retry])
-            for k in ("x", "converged", "iterations", "residual", "barrier", "theta"):
-                getattr(eq, k)[retry] = getattr(eq2, k) if k != "iterations" else \
-                    getattr(eq, k)[retry] + eq2.iterations
-            eq.factorizations += eq2.factorizations
+        eq = self._solve(F, H, theta, cap, state)
         x = eq.x
         t_eq = time.perf_counter() - t0
         # forces and (optionally) condensed sensitivities
@@ -246,7 +318,8 @@ class NetworkRVE:
                 dcap = np.zeros((n, M.shape[1]))
                 dcap[:, :4] = dcap_dF.reshape(n, 4)
         if want.tangent:
-            dxi, dfb, g = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta)
+            dxi, dfb, g, cond_ok = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta)
+            eq.converged &= cond_ok
         else:
             g = self.mech.evaluate(x, cap, need_K=False, theta_ref=eq.theta)["g"]
             dxi = dfb = None
@@ -294,13 +367,16 @@ class NetworkRVE:
         if self.store_sensitivities:
             Ynew = state["Y"].copy()
             if dxi is not None:
-                Ynew[:, :, :m] = dxi.astype(np.float32)
-                if m < 12:
-                    Ynew[:, :, m:] = 0
-                arrays["has_Y"] = np.ones(n, bool)
+                # a (nearly) singular network gives useless sensitivities: keep them only where
+                # finite and representable, else fall back to the affine guess next time
+                usable = np.all(np.abs(dxi) < 1e6, axis=(1, 2))
+                Ynew[usable, :, :m] = dxi[usable].astype(np.float32)
+                Ynew[usable, :, m:] = 0
+                arrays["has_Y"] = usable.copy()
             arrays["Y"] = Ynew
         resp.state = ArrayState(n, arrays)
         resp.info = dict(seconds=time.perf_counter() - t0, seconds_equilibrium=t_eq,
+                         substep_points=int(np.sum(eq.substeps > 1)),
                          factorizations=eq.factorizations, failed=int(np.sum(~eq.converged)),
                          barrier_points=int(np.sum(eq.barrier > 0)))
         return resp

@@ -1,0 +1,203 @@
+"""Network equilibrium: exact Jacobian, closed forms, lattices, rigid motions, Hill-Mandel."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from fe2_dolfinx.micro.affine import AffineNetwork
+from fe2_dolfinx.micro.equilibrium import NetworkMechanics, NetworkTopology, NewtonOptions
+from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw, LinearLaw
+from fe2_dolfinx.micro.protocol import Kinematics, Want
+from fe2_dolfinx.micro.rve import NetworkRVE
+
+from _networks import chain, generated, lattice
+
+TIGHT = NewtonOptions(rtol=1e-12)
+
+
+def _dense_K(topo, K_loc):
+    rows = np.concatenate([np.repeat(topo.seg_dofs, 4, axis=1).ravel(), np.repeat(topo.tri_dofs, 6, axis=1).ravel()])
+    cols = np.concatenate([np.tile(topo.seg_dofs, (1, 4)).ravel(), np.tile(topo.tri_dofs, (1, 6)).ravel()])
+    return sp.coo_matrix((K_loc, (rows, cols)), shape=(topo.ndof, topo.ndof)).toarray()
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_jacobian_matches_finite_differences(rotation):
+    net = generated(40, seed=5)
+    topo = NetworkTopology(net, rotation)
+    mech = NetworkMechanics(topo, ExponentialLaw(), AngularSpring(K=0.3, theta_barrier=0.2))
+    rng = np.random.default_rng(0)
+    x = net.nodes[None] + 0.004 * rng.standard_normal((1, net.n_nodes, 2))
+    cap = np.array([1.02])                                  # some segments beyond the cap
+    ev = mech.evaluate(x, cap)
+    K = _dense_K(topo, ev["K_loc"][0])
+    h = 1e-7
+    Kfd = np.empty_like(K)
+    for j in range(topo.ndof):
+        xp = x.reshape(1, -1).copy(); xp[0, j] += h
+        xm = x.reshape(1, -1).copy(); xm[0, j] -= h
+        gp = mech.evaluate(xp.reshape(x.shape), cap, need_K=False)["g"][0]
+        gm = mech.evaluate(xm.reshape(x.shape), cap, need_K=False)["g"][0]
+        Kfd[:, j] = (gp - gm) / (2 * h)
+    # central differences: truncation ~h²|g'''| and round-off ~eps|g|/h, about 1e-8 of max|K|
+    assert np.max(np.abs(K - Kfd)) < 1e-6 * np.max(np.abs(K))
+    if rotation == "energy":
+        assert np.allclose(K, K.T, atol=1e-9 * np.max(np.abs(K)))
+
+
+def test_single_fibril_closed_form():
+    l = 0.2
+    law = ExponentialLaw()
+    m = NetworkRVE(chain(4), law=law, angular=AngularSpring(K=0.0), cap=None, averaging_length=l,
+                   newton=TIGHT)
+    lam = np.array([0.97, 1.0, 1.1, 1.3])
+    F = np.zeros((4, 2, 2)); F[:, 0, 0] = lam; F[:, 1, 1] = 1.0
+    r = m.evaluate(Kinematics(F), m.initial_state(4), Want(tangent=False))
+    assert r.converged.all()
+    f, _ = law.force(lam)
+    # P_xx = Σ_b f_b Y_b / l = f(λ) (+½ - (-½)) / l
+    assert np.allclose(r.P[:, 0, 0], f / l, rtol=1e-12, atol=1e-12 * law.alpha)
+    assert np.allclose(r.P[:, [0, 1, 1], [1, 0, 1]], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_affine_lattice_equals_affine_model(rotation):
+    net = lattice(6)
+    Fs = np.array([[[1.2, 0.0], [0.0, 1.0]], [[1.1, 0.0], [0.0, 0.95]], [[0.9, 0.0], [0.0, 1.05]]])
+    net_model = NetworkRVE(net, angular=AngularSpring(K=0.5), rotation=rotation, cap=None, newton=TIGHT)
+    aff = AffineNetwork(net)
+    r = net_model.evaluate(Kinematics(Fs), net_model.initial_state(3), Want(tangent=True))
+    ra = aff.evaluate(Kinematics(Fs), aff.initial_state(3), Want(tangent=True))
+    assert r.converged.all()
+    # the lattice's equilibrium under a stretch along its axes is affine (symmetry)
+    assert np.allclose(r.P, ra.P, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_rigid_rotation_gives_zero_stress(rotation):
+    net = generated(60, seed=2)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.2), rotation=rotation, newton=TIGHT)
+    c, s = np.cos(0.4), np.sin(0.4)
+    F = np.array([[[c, -s], [s, c]]])
+    r = m.evaluate(Kinematics(F), m.initial_state(1), Want(tangent=False, Q=True))
+    assert r.converged.all()
+    assert np.max(np.abs(r.P)) < 1e-9 * m.law.alpha
+    assert np.max(np.abs(r.Q)) < 1e-9 * m.law.alpha
+
+
+def _network_energy(m, x):
+    """Energy of a LinearLaw + energy-spring network at positions x (1, N, 2) (no barrier)."""
+    topo = m.topo
+    s = topo.seg
+    lam = np.linalg.norm(x[0, s[:, 1]] - x[0, s[:, 0]], axis=1) / topo.L0
+    E = 0.5 * m.law.k * np.sum(topo.L0 * (lam - 1) ** 2)
+    ev = m.mech.evaluate(x, None, need_K=False)
+    E += 0.5 * m.angular.K * np.sum((ev["theta"][0] - topo.theta0) ** 2)
+    return E
+
+
+def test_hill_mandel_energy_variant():
+    """P equals the derivative of the network energy per reference area (energy model)."""
+    net = generated(60, seed=4)
+    l = 0.3
+    m = NetworkRVE(net, law=LinearLaw(k=10.0), angular=AngularSpring(K=0.05, theta_barrier=0.0),
+                   rotation="energy", cap=None, averaging_length=l, newton=TIGHT)
+    F = np.array([[[1.06, 0.02], [-0.01, 0.97]]])
+    r = m.evaluate(Kinematics(F), m.initial_state(1), Want(tangent=False))
+    assert r.converged.all()
+
+    def W(Fp):
+        rp = m.evaluate(Kinematics(Fp[None]), r.state, Want(tangent=False))
+        assert rp.converged.all()
+        x = m._positions(Fp[None], None, net.nodes - 0.5)
+        x[:, m.topo.fnodes] = rp.state["x"].reshape(1, -1, 2)
+        return _network_energy(m, x) / l          # energy per reference area l²·1, times l/l²
+
+    h = 1e-6
+    dW = np.zeros((2, 2))
+    for k in range(2):
+        for L in range(2):
+            d = np.zeros((2, 2)); d[k, L] = h
+            dW[k, L] = (W(F[0] + d) - W(F[0] - d)) / (2 * h)
+    assert np.allclose(dW, r.P[0], rtol=1e-6, atol=1e-8 * np.abs(r.P).max())
+
+
+def _path(m, Fs):
+    st = m.initial_state(1)
+    out = []
+    for F in Fs:
+        r = m.evaluate(Kinematics(F[None]), st, Want(tangent=True, extras=True))
+        out.append(r)
+        if r.converged.all():
+            st = r.state
+    return out
+
+
+def _assert_reported(rs, rtol=NewtonOptions().rtol):
+    """The contract on hard points: finite outputs of the right shape, failures flagged."""
+    for r in rs:
+        assert np.all(np.isfinite(r.P))
+        assert r.converged.shape == (1,)
+        if not r.converged[0]:
+            assert not (r.residual[0] <= rtol)
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_hard_case_K_zero_strip_biaxial(rotation):
+    """K = 0: singular until load paths go taut. Never raises; once taut it converges."""
+    net = generated(100, kappa=0.3, mean_angle=88, seed=7)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.0), rotation=rotation, max_substeps=2)
+    Fs = [np.diag([1 + e, 1.0]) for e in np.linspace(0.02, 0.2, 10)]
+    rs = _path(m, Fs)
+    _assert_reported(rs)
+    assert all(r.converged.all() for r in rs[-3:]), [int(r.iterations[0]) for r in rs]
+    assert rs[0].converged.all()
+    Pxx = [r.P[0, 0, 0] for r in rs if r.converged.all()]
+    assert np.all(np.diff(Pxx) > 0)
+
+
+def test_hard_case_compression_energy_model():
+    net = generated(100, seed=8)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", max_substeps=2)
+    Fs = [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.15, 5)]
+    rs = _path(m, Fs)
+    assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
+    # compressive stress bounded by the law's -α per boundary fibril (buckled fibrils carry little)
+    nb = len(net.boundary)
+    assert all(-m.law.alpha * nb / m.averaging_length <= r.P[0, 0, 0] <= 1e-9 for r in rs)
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: beyond ~18% (energy) / ~6% (chord) "
+                   "uniaxial compression Newton stalls on buckled 100-fibril networks")
+def test_hard_case_strong_compression_known_limitation():
+    net = generated(100, seed=8)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", max_substeps=1)
+    rs = _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
+    _assert_reported(rs)
+    assert all(r.converged.all() for r in rs)
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_hard_case_fifty_percent_extension(rotation):
+    net = generated(100, seed=9)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation)
+    Fs = [np.diag([1 + e, 1.0]) for e in np.linspace(0.05, 0.5, 10)]
+    rs = _path(m, Fs)
+    assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
+    Pxx = np.array([r.P[0, 0, 0] for r in rs])
+    assert np.all(np.diff(Pxx) > 0)
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_hard_case_aligned_network_loaded_across_axis(rotation):
+    net = generated(100, kappa=5.0, mean_angle=90.0, seed=10)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.01), rotation=rotation, max_substeps=2)
+    Fs = [np.diag([1 + e, 1.0]) for e in np.linspace(0.03, 0.3, 10)]
+    rs = _path(m, Fs)
+    _assert_reported(rs)
+    if rotation == "energy":
+        assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
+    else:   # chord: the non-conservative model stalls at 12-15 % on this network (seen)
+        assert sum(r.converged.all() for r in rs) >= 8
+    # fibrils reorient toward the stretch: Ω_xx grows
+    Oxx = [r.extras["Omega"][0, 0, 0] for r in rs if r.converged.all()]
+    assert Oxx[-1] > Oxx[0]
