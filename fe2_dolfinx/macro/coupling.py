@@ -199,9 +199,16 @@ class Coupler:
                 start = m.responses[len(responses)].state
             else:
                 start = r.start if self.warm_start == "latest" else r.committed
+            t0 = time.perf_counter()
             with self.timings("micro"):
                 resp = r.model.evaluate(kin, start, want)
             self.stats.add(resp)
+            if log.isEnabledFor(logging.DEBUG):
+                log.debug("micro %s: %d points, tangent %s, %d failed, iterations max %d "
+                          "sum %d, %.3f s", r.name, kin.n, tangent,
+                          kin.n - int(np.count_nonzero(resp.converged)),
+                          int(np.max(resp.iterations, initial=0)), int(np.sum(resp.iterations)),
+                          time.perf_counter() - t0)
             if self.warm_start == "latest":
                 r.start = _merge(r.start, resp)
             responses.append(resp)

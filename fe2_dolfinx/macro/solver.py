@@ -211,6 +211,8 @@ class MacroSolver:
         # tolerance on reaching the target: far below any step (min_step >= 1e-12 in practice)
         while self.lam < target - 1e-12:
             trial = min(self.lam + dlam, target)
+            if target - trial < 0.2 * dlam and target - self.lam <= path.max_step:
+                trial = target          # no sliver of a last step
             reason, its = self._attempt(trial, u_old, u_older, self.lam, lam_older)
             if reason > 0:
                 with tm("communication"):
