@@ -229,7 +229,8 @@ def _force_scale(model) -> float:
 def _validate(path, strain, steps, F_end):
     if path not in PATHS:
         raise InputError(f"path: expected one of {list(PATHS)}, got {path!r}")
-    if int(steps) != steps or steps < 1:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer, float)) \
+            or int(steps) != steps or steps < 1:
         raise InputError(f"steps: expected a positive integer, got {steps!r}")
     if path == "F":
         if F_end is None:
@@ -384,6 +385,7 @@ def run_load_path(model, path: str, strain: float | None = None, steps: int = 10
     """
     t_start = time.perf_counter()
     s_end, F_end = _validate(path, strain, steps, F_end)
+    steps = int(steps)
     opts = options
     solver = _Solver(model, path, F_end, opts)
     state = model.initial_state(1) if state is None else state
