@@ -41,6 +41,10 @@ log = logging.getLogger(__name__)
 __all__ = ["NetworkRVE", "drive_modes", "macro_stretch"]
 
 CENTER = np.array([0.5, 0.5])
+#: storage type of the predictor sensitivities, and the largest magnitude kept (RVE lengths per
+#: unit drive; larger means a (nearly) singular network, where the predictor is useless)
+Y_DTYPE = np.float16
+Y_MAX = 6e4
 
 
 def macro_stretch(F: np.ndarray):
@@ -84,7 +88,9 @@ class NetworkRVE:
         averaging_length: l, the side of the material averaging area in macro length units.
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
-        store_sensitivities: keep dx_free/dθ (float32) in the state for the first-order predictor.
+        store_sensitivities: keep dx_free/dθ in the state for the first-order predictor, in
+            float16 (``Y_DTYPE``): it only seeds Newton, so 3 significant digits are plenty, and
+            it halves the persistent state (500 fibrils: 69 kB per point instead of 112 kB).
         max_substeps: largest number of continuation substeps tried for a point that fails
             (2, 4, ... up to this; 1 disables).
         q_form: "objective" (derived, ``docs/theory.md`` §5; Q = 0 without H) or "paper"
@@ -131,7 +137,7 @@ class NetworkRVE:
                       angles=np.broadcast_to(self.topo.theta0.astype(np.float32),
                                              (n_points, len(self.topo.theta0))).copy())
         if self.store_sensitivities:
-            arrays["Y"] = np.zeros((n_points, nf, 12), np.float32)
+            arrays["Y"] = np.zeros((n_points, nf, 12), Y_DTYPE)
         return ArrayState(n_points, arrays)
 
     def _positions(self, F, H, Yp):
@@ -369,8 +375,8 @@ class NetworkRVE:
             if dxi is not None:
                 # a (nearly) singular network gives useless sensitivities: keep them only where
                 # finite and representable, else fall back to the affine guess next time
-                usable = np.all(np.abs(dxi) < 1e6, axis=(1, 2))
-                Ynew[usable, :, :m] = dxi[usable].astype(np.float32)
+                usable = np.all(np.abs(dxi) < Y_MAX, axis=(1, 2))
+                Ynew[usable, :, :m] = dxi[usable].astype(Y_DTYPE)
                 Ynew[usable, :, m:] = 0
                 arrays["has_Y"] = usable.copy()
             arrays["Y"] = Ynew
