@@ -35,6 +35,20 @@ __all__ = ["NeoHookean", "neo_hookean_P", "neo_hookean_dPdF"]
 _I2 = np.eye(2)
 
 
+def _det(F: np.ndarray) -> np.ndarray:
+    """det of (n, 2, 2) in closed form (batched LAPACK is ~10x slower for 2x2)."""
+    return F[:, 0, 0] * F[:, 1, 1] - F[:, 0, 1] * F[:, 1, 0]
+
+
+def _inv(F: np.ndarray, J: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of (n, 2, 2) in closed form."""
+    J = _det(F) if J is None else J
+    Fi = np.empty_like(F)
+    Fi[:, 0, 0], Fi[:, 1, 1] = F[:, 1, 1], F[:, 0, 0]
+    Fi[:, 0, 1], Fi[:, 1, 0] = -F[:, 0, 1], -F[:, 1, 0]
+    return Fi / J[:, None, None]
+
+
 def neo_hookean_P(F: np.ndarray, mu: float, lam: float) -> np.ndarray:
     """First Piola stress of the 2-D compressible neo-Hookean law.
 
@@ -45,9 +59,9 @@ def neo_hookean_P(F: np.ndarray, mu: float, lam: float) -> np.ndarray:
     Returns:
         (n, 2, 2) P, force index first.
     """
-    Fi = np.linalg.inv(F)
-    FiT = np.swapaxes(Fi, 1, 2)
-    lnJ = np.log(np.linalg.det(F))
+    J = _det(F)
+    FiT = np.swapaxes(_inv(F, J), 1, 2)
+    lnJ = np.log(J)
     return mu * (F - FiT) + lam * lnJ[:, None, None] * FiT
 
 
@@ -57,8 +71,9 @@ def neo_hookean_dPdF(F: np.ndarray, mu: float, lam: float) -> np.ndarray:
     Returns:
         (n, 2, 2, 2, 2) array indexed [p, i, J, k, L].
     """
-    Fi = np.linalg.inv(F)
-    lnJ = np.log(np.linalg.det(F))
+    J = _det(F)
+    Fi = _inv(F, J)
+    lnJ = np.log(J)
     eye4 = np.einsum("ik,JL->iJkL", _I2, _I2)
     return (mu * eye4[None]
             + (mu - lam * lnJ)[:, None, None, None, None] * np.einsum("pJk,pLi->piJkL", Fi, Fi)
@@ -130,7 +145,7 @@ class NeoHookean:
             raise ValueError(f"NeoHookean.evaluate: state has {state.n} points, kin has {n}")
         F = kin.F
         with np.errstate(all="ignore"):
-            J = np.linalg.det(F) if n else np.zeros(0)
+            J = _det(F)
         ok = np.isfinite(F).all(axis=(1, 2)) & np.isfinite(J) & (J > 0)
         Fs = np.where(ok[:, None, None], F, _I2)
         P = neo_hookean_P(Fs, self.mu, self.lam) if n else np.zeros((0, 2, 2))
@@ -161,6 +176,6 @@ class NeoHookean:
                     dQdH = self.c_QH * np.einsum("ik,LM->ikLM", _I2, _I2)
                     resp.dQdH = np.broadcast_to(dQdH, (n, 2, 2, 2, 2)).copy()
         if want.extras:
-            Jc = np.linalg.det(Fs) if n else np.zeros(0)
+            Jc = _det(Fs)
             resp.extras["cauchy"] = np.einsum("piJ,pkJ->pik", P, Fs) / Jc[:, None, None]
         return resp
