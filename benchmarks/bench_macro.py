@@ -3,7 +3,7 @@
 Usage::
 
     /usr/bin/python3 benchmarks/bench_macro.py [--fibrils 500] [--mesh 9 15] [--strain 0.02]
-        [--K 0.05] [--ranks 1 2] [--skip-network] [--skip-analytic] [--no-write]
+        [--K 0.5] [--ranks 1 2] [--skip-network] [--skip-analytic] [--no-write]
 
 Two parts, each run serially and under ``mpirun -n 2`` (the script launches itself):
 
@@ -165,7 +165,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fibrils", type=int, default=500)
     ap.add_argument("--mesh", type=int, nargs=2, default=[9, 15])
     ap.add_argument("--strain", type=float, default=0.02)
-    ap.add_argument("--K", type=float, default=0.05)
+    ap.add_argument("--K", type=float, default=0.5)
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--skip-network", action="store_true")
     ap.add_argument("--skip-analytic", action="store_true")

@@ -47,11 +47,28 @@ def vector_space(msh, degree: int = 1):
     return fem.VectorFunctionSpace(msh, ("Lagrange", degree))
 
 
-def dg0_space(msh, dim: int):
-    """Cell-wise constant space of value size ``dim`` (1: scalar). Collective."""
-    if dim == 1:
+def dg0_space(msh, shape: tuple = ()):
+    """Cell-wise constant space of value ``shape`` ((): scalar, (d,): vector, (2, 2): tensor).
+    Collective.
+
+    0.9: ``fem.functionspace(msh, ("DG", 0, shape))``.
+    """
+    shape = tuple(shape)
+    if shape in ((), (1,)):
         return fem.FunctionSpace(msh, ("DG", 0))
-    return fem.VectorFunctionSpace(msh, ("DG", 0), dim=dim)
+    if len(shape) == 1:
+        return fem.VectorFunctionSpace(msh, ("DG", 0), dim=shape[0])
+    if shape == (2, 2):
+        return fem.TensorFunctionSpace(msh, ("DG", 0), shape=shape)
+    return fem.VectorFunctionSpace(msh, ("DG", 0), dim=int(np.prod(shape)))
+
+
+def cell_dofs(V) -> np.ndarray:
+    """The flat cell-to-dof (block) map of ``V``: (num cells * dofs per cell,).
+
+    0.9: ``V.dofmap.list`` is already a 2-D array (``.reshape(-1)``).
+    """
+    return V.dofmap.list.array
 
 
 def form(expr, jit_params: dict | None = None):

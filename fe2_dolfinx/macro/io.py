@@ -187,11 +187,7 @@ class RunWriter:
 
     def _dg0_function(self, name: str, shape: tuple):
         if name not in self._dg0:
-            dim = int(np.prod(shape)) if shape else 1
-            if shape == (2, 2):
-                V0 = fem.TensorFunctionSpace(self.S.msh, ("DG", 0), shape=(2, 2))
-            else:
-                V0 = _compat.dg0_space(self.S.msh, dim)
+            V0 = _compat.dg0_space(self.S.msh, shape)
             self._dg0[name] = fem.Function(V0, name=name)
         return self._dg0[name]
 
@@ -211,7 +207,7 @@ class RunWriter:
                 cell = np.full((rule.n_own_cells, bs), np.nan)
             else:
                 cell = rule.cell_average(np.asarray(val, dtype=float)).reshape(-1, bs)
-            dofs = f.function_space.dofmap.list.array.reshape(-1)[: rule.n_own_cells]
+            dofs = _compat.cell_dofs(f.function_space).reshape(-1)[: rule.n_own_cells]
             arr = f.x.array.reshape(-1, bs)
             arr[dofs] = cell
             f.x.scatter_forward()

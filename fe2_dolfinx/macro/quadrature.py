@@ -56,7 +56,7 @@ class QuadratureRule:
         """The quadrature space of value size ``dim`` (cached). Collective on first call."""
         if dim not in self._spaces:
             V = _compat.quadrature_space(self.msh, self.degree, dim)
-            dofs = V.dofmap.list.array
+            dofs = _compat.cell_dofs(V)
             n = (self.n_own_cells + self.n_ghost_cells) * self.nq
             if dofs.size != n or not np.array_equal(dofs, np.arange(n, dtype=dofs.dtype)):
                 raise RuntimeError("QuadratureRule: quadrature dofmap is not the identity "
