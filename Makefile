@@ -10,8 +10,14 @@ VENV   := .venv
 PYTHON := $(VENV)/bin/python
 NP     ?= 2
 MPIRUN ?= mpirun -n $(NP)
-# The main job. The lead replaces this with a real FE² scene later.
+# The main job: fe2 doctor, then scene 2 (Case 2) at the reduced default size under mpirun
+# (scripts/demo.sh). `make demo FULL=1` (or DEMO_ARGS=--full): the paper's 9 x 15 / 500 fibrils.
 DEMO_CMD ?= bash scripts/demo.sh
+DEMO_ARGS ?=
+ifeq ($(FULL),1)
+DEMO_ARGS += --full
+endif
+export DEMO_ARGS
 PYTEST_ARGS ?=
 # The MPI stage runs these folders (those that exist) with -m "$(MPI_MARKERS)".
 MPI_TEST_DIRS := $(wildcard tests/macro tests/demos)

@@ -109,8 +109,11 @@ def _scene_record(scene: Scene) -> dict:
             "models": models}
 
 
-def run_scene(scene: Scene, comm, outdir=None) -> SceneRun:
+def run_scene(scene: Scene, comm, outdir=None, on_step=()) -> SceneRun:
     """Run a scene to its target load, writing outputs as it goes. Collective.
+
+    ``on_step``: extra hooks ``f(solver, record)`` run after the writer's on every accepted
+    step (e.g. :class:`~fe2_dolfinx.macro.snapshots.MicroSnapshots`).
 
     Raises:
         LoadStepError: the load path failed (outputs hold the last converged state).
@@ -122,6 +125,7 @@ def run_scene(scene: Scene, comm, outdir=None) -> SceneRun:
                        extras=out["extras"], every=out["every"])
     S.solver.on_step.append(writer.on_step)
     S.solver.on_failure.append(writer.on_failure)
+    S.solver.on_step.extend(on_step)
     if comm.rank == 0:
         log.info("scene %s: %d cells, %d Gauss points, %d ranks, regions %s, Q %s, H %s",
                  scene.name, S.msh.topology.index_map(2).size_global,

@@ -1,0 +1,199 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: light
+# ---
+
+# # Scene 2 (the paper's Case 2): a cross-loaded tissue equivalent in uniaxial extension
+#
+# Chandran & Barocas stretch a 3 mm (x) × 5 mm (y) collagen gel whose fibrils lie nearly
+# perpendicular to the stretch (von Mises κ = 0.3 about 88°), to 1.5 mm (50 % engineering
+# strain), with the left edge clamped and the right edge gripped (U_X = U, U_Y = 0), the long
+# edges free. Every Gauss point of a 9 × 15 quad mesh carries the same 500-fibril micromesh with
+# a small rotational stiffness K = 0.005. The figures of the paper (Figs. 5-6):
+#
+# * grip force vs strain, with the retardation proxy γ and its components γ_xx, γ_yy of the
+#   central element (``force_retardation.png``);
+# * the extinction angle components cos φ, sin φ of the central element
+#   (``extinction_angle.png``);
+# * the deformed mesh with each element's deformed micromesh drawn inside it
+#   (``deformed_micromeshes_stepNNNN.png``) and three micromeshes enlarged
+#   (``rve_closeups_stepNNNN.png``).
+#
+# The paper-resolution scene is ``fe2_dolfinx/scenes/case2.toml`` (``--full``). This script's
+# default is a **reduced** size that finishes in a few minutes on 2 cores (mesh, fibrils and the
+# rotation model below; each one is a flag); ``--tiny`` is the test size. Nothing is tuned toward
+# the paper's picture: the choices and their reasons are in ``docs/results.md``.
+#
+# Run: ``mpirun -n 2 .venv/bin/python demos/demo_case2.py [--tiny|--full] [--out DIR]``
+# (or serially). Outputs: the run folder (XDMF, forces.csv, run.json, snapshots/) plus the PNGs
+# and ``demo_summary.json``.
+
+# +
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+#: size presets: mesh divisions, fibrils, extension (mm), rotation model, load steps
+PRESETS = {
+    "tiny": dict(mesh=[2, 2], fibrils=40, extension=0.3, rotation="energy", K=0.005,
+                 initial_step=0.25, max_step=0.5),
+    "reduced": dict(mesh=[2, 3], fibrils=60, extension=1.5, rotation="energy", K=0.005,
+                    initial_step=0.05, max_step=0.1),
+    "full": dict(mesh=[9, 15], fibrils=500, extension=1.5, rotation="chord", K=0.005,
+                 initial_step=0.02, max_step=0.05),
+}
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description="Scene 2 (Case 2): cross-loaded TE, FE²")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--tiny", action="store_true", help="test size (seconds)")
+    g.add_argument("--full", action="store_true", help="the paper's resolution (case2.toml)")
+    p.add_argument("--out", default=None, help="output folder (default out_demo_case2[_tiny|_full])")
+    p.add_argument("--mesh", type=int, nargs=2, default=None, metavar=("NX", "NY"))
+    p.add_argument("--fibrils", type=int, default=None)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--K", type=float, default=None, help="rotational stiffness")
+    p.add_argument("--rotation", choices=("chord", "energy"), default=None)
+    p.add_argument("--extension", type=float, default=None, help="grip displacement (mm)")
+    p.add_argument("--model", choices=("network", "affine"), default="network")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   help="any further scene override KEY=VALUE")
+    p.add_argument("--no-plots", action="store_true")
+    return p.parse_args(argv)
+# -
+
+# ## The scene
+#
+# The packaged ``case2.toml`` holds the paper's inputs; the reduced and tiny sizes are that file
+# with a few ``--set`` style overrides (mesh, fibrils, extension, rotation model), so the run
+# record (``run.json``) says exactly what ran.
+
+# +
+def scene_overrides(a) -> tuple[str, list]:
+    size = "tiny" if a.tiny else "full" if a.full else "reduced"
+    pr = dict(PRESETS[size])
+    for k in ("mesh", "fibrils", "K", "rotation", "extension"):
+        if getattr(a, k) is not None:
+            pr[k] = getattr(a, k)
+    ov = [f"mesh.divisions=[{pr['mesh'][0]},{pr['mesh'][1]}]",
+          f"regions[0].params.generate={{ fibrils = {pr['fibrils']}, kappa = 0.3, "
+          f"mean_angle = 88.0, seed = {a.seed} }}",
+          f"bcs[1].displacement=[{pr['extension']},0.0]",
+          f"load.initial_step={pr['initial_step']}", f"load.max_step={pr['max_step']}",
+          f"scene.name=\"case2_{size}\""]
+    if a.model == "affine":
+        # the affine model: same micromesh and law, nodes follow F (no K, no rotation, no Q)
+        ov += ["regions[0].model=affine", "physics.use_Q=false", "physics.higher_order=false"]
+    else:
+        ov += [f"regions[0].params.K={pr['K']}", f"regions[0].params.rotation=\"{pr['rotation']}\""]
+    return size, ov + list(a.overrides)
+
+
+def _affine_params(scene_raw):
+    """The affine model takes only the network, law and averaging length."""
+    p = scene_raw["regions"][0]["params"]
+    for k in ("K", "rotation", "newton"):
+        p.pop(k, None)
+# -
+
+# ## Running it
+#
+# ``run_demo`` is collective: every rank calls it (the tests call it in-process under
+# ``mpirun``). The snapshot hook (:mod:`fe2_dolfinx.macro.snapshots`) keeps the central
+# element's birefringence proxies every step and every element's deformed micromesh at 1/3,
+# 2/3 and the end of the path. A load path that fails is reported, not hidden: the outputs hold
+# the last converged state and the summary says where it stopped.
+
+# +
+def run_demo(argv=None, comm=None) -> dict:
+    from mpi4py import MPI
+
+    from fe2_dolfinx.errors import LoadStepError
+    from fe2_dolfinx.macro.snapshots import MicroSnapshots
+    from fe2_dolfinx.scenes import postprocess as pp
+    from fe2_dolfinx.scenes.runner import run_scene
+    from fe2_dolfinx.scenes.schema import apply_override, parse_scene
+    import tomllib
+
+    comm = comm or MPI.COMM_WORLD
+    a = parse(argv)
+    size, ov = scene_overrides(a)
+    out = Path(a.out or (f"out_demo_case2" + ("" if size == "reduced" else f"_{size}")
+                         + ("_affine" if a.model == "affine" else "")))
+    raw = tomllib.loads((ROOT / "fe2_dolfinx" / "scenes" / "case2.toml").read_text())
+    for o in ov:
+        apply_override(raw, o)
+    if a.model == "affine":
+        _affine_params(raw)
+    scene = parse_scene(raw, ROOT / "fe2_dolfinx" / "scenes" / "case2.toml")
+    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0))
+    t0 = time.perf_counter()
+    failure = None
+    try:
+        run_scene(scene, comm, out, on_step=[snaps])
+    except LoadStepError as exc:
+        failure = str(exc)
+    snaps.final(None)
+    snaps.close()
+    wall = time.perf_counter() - t0
+    comm.barrier()
+    summary = None
+    if comm.rank == 0:
+        summary = pp.run_summary(out)
+        summary.update(size=size, overrides=ov, wall_demo_s=wall, failure=failure,
+                       out=str(out))
+        if not a.no_plots:
+            summary["figures"] = [str(p) for p in pp.postprocess_run(out, all_snapshots=True)]
+        (out / "demo_summary.json").write_text(json.dumps(summary, indent=1))
+    return comm.bcast(summary, root=0)
+# -
+
+# ## Checks
+#
+# Every load step converged (or the failure is reported), and the grip force rises with the
+# extension (uniaxial extension of a tension-only network: a drop would be a solver artefact).
+
+# +
+def check(summary: dict) -> None:
+    from fe2_dolfinx.scenes import postprocess as pp
+    if summary["failure"]:
+        raise AssertionError(f"load path failed at strain {summary['final_strain']:.3f}: "
+                             f"{summary['failure']}")
+    assert summary["status"] == "completed", summary["status"]
+    assert summary["load"] > 1 - 1e-9, summary["load"]
+    f = pp.read_forces(summary["out"])
+    dF = np.diff(f["F"])
+    assert np.all(dF > -1e-6 * max(1.0, np.abs(f["F"]).max())), \
+        f"grip force not monotone in extension: {f['F']}"
+    print(f"checks passed: {summary['steps']} steps converged, force monotone "
+          f"(final {summary['final_force']:.4g} at strain {summary['final_strain']:.3f})")
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    for name in ("fe2_dolfinx.micro", "fe2_dolfinx.micro.registry"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    s = run_demo()
+    from mpi4py import MPI
+    if MPI.COMM_WORLD.rank == 0:
+        keys = ("size", "status", "wall_s", "ranks", "steps", "snes_iterations",
+                "micro_iterations", "micro_failures", "cutbacks", "q_ratio_max", "final_strain",
+                "final_force")
+        print(json.dumps({k: s[k] for k in keys}))
+        check(s)
+# -

@@ -1,0 +1,220 @@
+"""Micro snapshots during a run: deformed micromeshes per element, and a probe element's extras.
+
+A small, separate output feature for the scene figures (the paper's Fig. 5 and Figs. 7-9, and
+the birefringence curves of the central element). It is an ``on_step`` hook of
+:class:`~fe2_dolfinx.macro.solver.MacroSolver` (``f(solver, record)``) and reads only what the
+coupler already holds after a converged step: the committed micro states of each region, and
+the macro displacement ``u``. Nothing in the solver or coupler changes.
+
+Written into ``outdir/snapshots/`` (rank 0):
+
+* ``topology_<region>.npz``: the region's micromesh: ``nodes`` (reference, unit square),
+  ``segments``, ``free`` (indices of the free nodes, in the state's order).
+* ``step_<NNNN>.npz`` (steps chosen by ``every`` or ``at_loads``, and always the last one
+  written): ``load``; per cell (all ranks gathered, sorted by reference midpoint, y then x):
+  ``mid`` (reference midpoint), ``vertices`` (4, 2) reference vertex coordinates and
+  ``u_vertices`` (4, 2) their displacements (dolfinx Q1 order: (0,0), (1,0), (0,1), (1,1)),
+  ``region`` (index into ``regions``), and ``rve_<region>`` the deformed RVE node positions
+  (float32, unit RVE, centre (½, ½)) of the cell's first Gauss point for cells of that region
+  (NaN rows for the others); ``regions`` the region names.
+* ``probe.csv``: per accepted step the Gauss-point average over the probe cell (the cell whose
+  reference midpoint is nearest to ``probe``, default the domain centre) of the models'
+  scalar extras (``gamma``, ``gamma_xx``, ``gamma_yy``, ``phi``, ``cos_phi``, ``sin_phi``,
+  ``Omega_xx``, ``Omega_xy``, ``Omega_yy``, ...). One micro evaluation of the probe's points
+  from their converged states (0 Newton iterations for a network RVE).
+
+Collective: :meth:`MicroSnapshots.__call__` (gathers to rank 0).
+"""
+from __future__ import annotations
+
+import csv
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..micro.protocol import Kinematics, Want
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MicroSnapshots"]
+
+CENTER = np.array([0.5, 0.5])
+
+
+class MicroSnapshots:
+    """``on_step`` hook saving deformed micromeshes and a probe element's extras.
+
+    Args:
+        outdir: the run folder (``snapshots/`` is made inside it).
+        every: save micromeshes every ``every`` accepted steps (0: only at ``at_loads`` and at
+            the end, see :meth:`final`).
+        at_loads: also save at the first accepted step whose load reaches each of these values.
+        probe: reference point of the probe cell (None: the centre of the domain).
+    """
+
+    def __init__(self, outdir, every: int = 0, at_loads=(), probe=None):
+        self.outdir = Path(outdir) / "snapshots"
+        self.every = int(every)
+        self.at_loads = sorted(float(a) for a in at_loads)
+        self.probe = probe
+        self._done_loads: set = set()
+        self._setup = False
+        self._csv = None
+        self._last_step = None
+        self.saved: list = []
+
+    # ------------------------------------------------------------------ set-up
+    def _init(self, solver):
+        prob = solver.problem
+        c = prob.coupler
+        self.coupler, self.rule, self.comm = c, c.rule, c.comm
+        self.msh, self.u = self.rule.msh, prob.u
+        rule = self.rule
+        comm = self.comm
+        mids = rule.cell_midpoints()
+        # region of each owned cell, and (region, index in region) of its first Gauss point
+        self.cell_region = np.full(rule.n_own_cells, -1, dtype=int)
+        self.cell_pos = np.zeros(rule.n_own_cells, dtype=int)
+        for k, r in enumerate(c.regions):
+            cells = r.points // rule.nq
+            first = (r.points % rule.nq) == 0
+            self.cell_region[cells[first]] = k
+            self.cell_pos[cells[first]] = np.flatnonzero(first)
+        # probe cell: nearest reference midpoint to the probe point (ties: smallest y, then x)
+        from .build import bounding_box
+        lo, hi = bounding_box(self.msh)
+        p = 0.5 * (lo + hi) if self.probe is None else np.asarray(self.probe, dtype=float)
+        if len(mids):
+            d = np.linalg.norm(mids - p, axis=1)
+            j = int(np.lexsort((mids[:, 0], mids[:, 1], np.round(d, 10)))[0])
+            mine = (round(float(d[j]), 10), float(mids[j, 1]), float(mids[j, 0]), comm.rank)
+        else:
+            j, mine = -1, (np.inf, np.inf, np.inf, comm.rank)
+        best = min(comm.allgather(mine))
+        self.probe_rank = best[3]
+        self.probe_cell = j if comm.rank == self.probe_rank else None
+        self.probe_mid = [best[2], best[1]]
+        # geometry of owned cells (reference vertices) and the displacement dofs
+        gdm = self.msh.geometry.dofmap
+        V = self.u.function_space
+        self.vert_idx = np.array([gdm.links(ci) for ci in range(rule.n_own_cells)],
+                                 dtype=int).reshape(-1, 4)
+        self.u_dofs = np.array([V.dofmap.cell_dofs(ci) for ci in range(rule.n_own_cells)],
+                               dtype=int).reshape(-1, 4)
+        self.mids = mids
+        if comm.rank == 0:
+            self.outdir.mkdir(parents=True, exist_ok=True)
+            for r in c.regions:
+                net = r.model.network
+                topo = getattr(r.model, "topo", None)
+                free = topo.fnodes if topo is not None else np.arange(0)
+                np.savez(self.outdir / f"topology_{r.name}.npz", nodes=net.nodes,
+                         segments=net.segments, free=free)
+        comm.barrier()
+        self._setup = True
+
+    # ------------------------------------------------------------------ hook
+    def __call__(self, solver, rec) -> None:
+        if not self._setup:
+            self._init(solver)
+        F, H = self.coupler.kinematics()
+        self._write_probe(rec, F, H)
+        save = (self.every > 0 and rec.step % self.every == 0)
+        for a in self.at_loads:
+            if a not in self._done_loads and rec.load >= a - 1e-9:
+                self._done_loads.add(a)
+                save = True
+        if save:
+            self._write_meshes(rec.step, rec.load, F, H)
+        self._last = (rec.step, rec.load)
+
+    def final(self, solver) -> None:
+        """Save the micromeshes of the last accepted step if not yet saved. Collective."""
+        if not self._setup or not hasattr(self, "_last"):
+            return
+        step, load = self._last
+        if step not in self.saved:
+            F, H = self.coupler.kinematics()
+            self._write_meshes(step, load, F, H)
+
+    # ------------------------------------------------------------------ internals
+    def _nodes(self, r, idx, F, H):
+        """Deformed RVE nodes (k, n_nodes, 2) of region r's points idx (region-local)."""
+        model = r.model
+        pts = r.points[idx]
+        Fp = F[pts]
+        X = model.network.nodes - CENTER
+        x = CENTER + np.einsum("pij,bj->pbi", Fp, X)
+        topo = getattr(model, "topo", None)
+        if topo is not None and H is not None and getattr(model, "supports_H", False):
+            # boundary drive of NetworkRVE._positions: x = C + F Y + ½ l H : Y Y
+            x = x + 0.5 * model.averaging_length * np.einsum("pijk,bj,bk->pbi", H[pts], X, X)
+        state = r.committed
+        if topo is not None and hasattr(state, "arrays") and "x" in state.arrays:
+            x[:, topo.fnodes] = state["x"][idx].reshape(len(idx), -1, 2)
+        return x
+
+    def _write_meshes(self, step, load, F, H):
+        comm, rule, c = self.comm, self.rule, self.coupler
+        X = self.msh.geometry.x[:, :2]
+        U = self.u.x.array.reshape(-1, 2)
+        loc = {"mid": self.mids, "vertices": X[self.vert_idx],
+               "u_vertices": U[self.u_dofs], "region": self.cell_region}
+        for k, r in enumerate(c.regions):
+            nn = len(r.model.network.nodes)
+            arr = np.full((rule.n_own_cells, nn, 2), np.nan, dtype=np.float32)
+            mine = np.flatnonzero(self.cell_region == k)
+            if len(mine):
+                arr[mine] = self._nodes(r, self.cell_pos[mine], F, H).astype(np.float32)
+            loc[f"rve_{r.name}"] = arr
+        parts = comm.gather(loc, root=0)
+        if comm.rank == 0:
+            out = {key: np.concatenate([p[key] for p in parts]) for key in loc}
+            order = np.lexsort((out["mid"][:, 0], out["mid"][:, 1]))
+            out = {key: v[order] for key, v in out.items()}
+            np.savez_compressed(self.outdir / f"step_{step:04d}.npz", load=load, step=step,
+                                regions=np.array([r.name for r in c.regions]), **out)
+        self.saved.append(step)
+        comm.barrier()
+
+    def _write_probe(self, rec, F, H):
+        comm, c = self.comm, self.coupler
+        row = None
+        if self.probe_cell is not None:
+            nq = self.rule.nq
+            pts = self.probe_cell * nq + np.arange(nq)
+            vals = {}
+            for r in c.regions:
+                sel = np.flatnonzero(np.isin(r.points, pts))
+                if not len(sel):
+                    continue
+                p = r.points[sel]
+                kin = Kinematics(F[p], None if H is None else H[p])
+                resp = r.model.evaluate(kin, r.committed.take(sel),
+                                        Want(tangent=False, Q=False, extras=True))
+                for key, v in (resp.extras or {}).items():
+                    v = np.asarray(v, dtype=float)
+                    if v.ndim == 1:
+                        vals.setdefault(key, []).extend(v.tolist())
+                    elif v.shape[1:] == (2, 2) and key == "Omega":
+                        for a, (i, j) in zip(("xx", "xy", "yy"), ((0, 0), (0, 1), (1, 1))):
+                            vals.setdefault(f"Omega_{a}", []).extend(v[:, i, j].tolist())
+            row = {k: float(np.mean(v)) for k, v in sorted(vals.items())}
+        row = comm.bcast(row, root=self.probe_rank)
+        if comm.rank == 0:
+            new = self._csv is None
+            if new:
+                self.outdir.mkdir(parents=True, exist_ok=True)
+                self._keys = list(row)
+                self._csv = open(self.outdir / "probe.csv", "w", newline="")
+                w = csv.writer(self._csv)
+                w.writerow(["step", "load", "probe_x", "probe_y"] + self._keys)
+            w = csv.writer(self._csv)
+            w.writerow([rec.step, rec.load] + self.probe_mid + [row.get(k, "") for k in self._keys])
+            self._csv.flush()
+
+    def close(self) -> None:
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None

@@ -1,0 +1,335 @@
+"""Figures and summary numbers from a scene's run folder (rank 0 / serial; matplotlib, numpy).
+
+Reads what a run writes: ``forces.csv`` and ``run.json`` (:mod:`fe2_dolfinx.macro.io`) and,
+when the run had a :class:`~fe2_dolfinx.macro.snapshots.MicroSnapshots` hook,
+``snapshots/probe.csv`` (the probe element's birefringence proxies per step) and
+``snapshots/step_NNNN.npz`` (each element's deformed micromesh).
+
+Functions:
+
+* :func:`run_summary`: wall time, ranks, steps, macro/micro iterations, cut-backs, micro
+  failures, ‖Q‖·L/‖P‖ (max over steps), final grip force.
+* :func:`plot_force_birefringence`: grip force vs strain with γ, γ_xx, γ_yy of the probe
+  (central) element (paper Fig. 6a).
+* :func:`plot_extinction`: cos φ, sin φ of the probe element vs strain (Fig. 6b).
+* :func:`plot_deformed_micromeshes`: the deformed mesh with each element's deformed micromesh
+  drawn inside it (Fig. 5, Fig. 7), regions other than the first shaded.
+* :func:`plot_rve_closeups`: the deformed micromeshes of chosen elements, large (Fig. 9).
+* :func:`plot_force_curves`: force vs displacement of several runs (Fig. 8).
+
+Command line: ``python -m fe2_dolfinx.scenes.postprocess RUN_DIR [RUN_DIR ...]`` writes the
+figures of each run into its folder (and, for several, ``force_curves.png`` into the first).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["read_forces", "read_probe", "run_summary", "plot_force_birefringence",
+           "plot_extinction", "plot_deformed_micromeshes", "plot_rve_closeups",
+           "plot_force_curves", "snapshot_files", "postprocess_run"]
+
+_POLY = [0, 1, 3, 2]                 # dolfinx Q1 vertex order -> polygon order
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _read_csv(path) -> dict:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    out = {}
+    for j, h in enumerate(head):
+        col = []
+        for r in body:
+            try:
+                col.append(float(r[j]))
+            except (ValueError, IndexError):
+                col.append(np.nan)
+        out[h] = np.array(col)
+    return out
+
+
+def read_forces(run_dir, grip: str = "right") -> dict:
+    """forces.csv with the zero state prepended: ``load``, ``u`` (grip x displacement), ``F``
+    (grip x reaction), ``strain`` (u / domain length along x), and the raw columns."""
+    run_dir = Path(run_dir)
+    d = _read_csv(run_dir / "forces.csv")
+    L = domain_length(run_dir)
+    u = np.concatenate([[0.0], d[f"{grip}_ux"]])
+    F = np.concatenate([[0.0], d[f"{grip}_Rx"]])
+    return {"load": np.concatenate([[0.0], d["load"]]), "u": u, "F": F, "strain": u / L,
+            "raw": d}
+
+
+def domain_length(run_dir) -> float:
+    rec = json.loads((Path(run_dir) / "run.json").read_text())
+    return float(rec["scene"]["input"]["mesh"]["size"][0])
+
+
+def read_probe(run_dir) -> dict | None:
+    p = Path(run_dir) / "snapshots" / "probe.csv"
+    return _read_csv(p) if p.is_file() else None
+
+
+def run_summary(run_dir) -> dict:
+    """The numbers a run is reported with (from run.json)."""
+    rec = json.loads((Path(run_dir) / "run.json").read_text())
+    steps = rec["steps"]
+    qr = [s.get("q_ratio") for s in steps if s.get("q_ratio") is not None]
+    f = read_forces(run_dir)
+    models = rec["scene"].get("models", [])
+    return {
+        "status": rec.get("status"), "error": rec.get("error"),
+        "wall_s": rec.get("wall_s"), "ranks": rec.get("mpi_size"), "steps": len(steps),
+        "load": steps[-1]["load"] if steps else 0.0,
+        "snes_iterations": int(sum(s["snes_iterations"] for s in steps)),
+        "micro_iterations": int(sum(s["micro_iterations"] for s in steps)),
+        "micro_max_iterations": int(max((s["micro_max_iterations"] for s in steps), default=0)),
+        "micro_failures": int(sum(s["micro_failures"] for s in steps)),
+        "cutbacks": int(sum(s["cutbacks"] for s in steps)),
+        "q_ratio_max": float(max(qr)) if qr else None,
+        "q_ratio_last": float(qr[-1]) if qr else None,
+        "final_strain": float(f["strain"][-1]), "final_force": float(f["F"][-1]),
+        "step_wall_s": [float(s["wall"]) for s in steps],
+        "models": [m.get("repr", "")[:200] for m in models],
+    }
+
+
+def _strain_of_probe(run_dir, probe):
+    f = read_forces(run_dir)
+    return np.interp(probe["load"], f["load"], f["strain"])
+
+
+def plot_force_birefringence(run_dir, out=None, title=None):
+    """Grip force vs strain with γ, γ_xx, γ_yy of the probe element (twin axis)."""
+    plt = _plt()
+    run_dir = Path(run_dir)
+    f, pr = read_forces(run_dir), read_probe(run_dir)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.plot(100 * f["strain"], f["F"], "k-o", ms=3, label="grip force")
+    ax.set_xlabel("grip strain (%)")
+    ax.set_ylabel("grip force (α units)")
+    if pr is not None and "gamma" in pr:
+        ax2 = ax.twinx()
+        e = 100 * _strain_of_probe(run_dir, pr)
+        for k, st in (("gamma", "-"), ("gamma_xx", "--"), ("gamma_yy", ":")):
+            ax2.plot(e, pr[k], st, label={"gamma": "γ", "gamma_xx": "γ_xx",
+                                          "gamma_yy": "γ_yy"}[k])
+        ax2.set_ylabel("retardation proxy (central element)")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    ax.set_title(title or f"{run_dir.name}: force and retardation")
+    fig.tight_layout()
+    out = Path(out or run_dir / "force_retardation.png")
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_extinction(run_dir, out=None, title=None):
+    """cos φ and sin φ (extinction angle components) of the probe element vs strain."""
+    plt = _plt()
+    run_dir = Path(run_dir)
+    f, pr = read_forces(run_dir), read_probe(run_dir)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    if pr is not None and "cos_phi" in pr:
+        e = 100 * _strain_of_probe(run_dir, pr)
+        ax.plot(e, pr["cos_phi"], "-o", ms=3, label="cos φ")
+        ax.plot(e, pr["sin_phi"], "-s", ms=3, label="sin φ")
+    ax.set_xlabel("grip strain (%)")
+    ax.set_ylabel("extinction angle components (central element)")
+    ax.set_ylim(-0.05, 1.05)
+    ax2 = ax.twinx()
+    ax2.plot(100 * f["strain"], f["F"], "k:", label="grip force")
+    ax2.set_ylabel("grip force (α units)")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="center right", fontsize=8)
+    ax.set_title(title or f"{run_dir.name}: extinction angle")
+    fig.tight_layout()
+    out = Path(out or run_dir / "extinction_angle.png")
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def snapshot_files(run_dir) -> list:
+    return sorted((Path(run_dir) / "snapshots").glob("step_*.npz"))
+
+
+def _topologies(run_dir, regions):
+    return {r: np.load(Path(run_dir) / "snapshots" / f"topology_{r}.npz") for r in regions}
+
+
+def _segments_in_cell(x_rve, seg, centre, size, scale):
+    """Line segments (k, 2, 2) of a deformed RVE drawn around ``centre`` (deformed element
+    centre): RVE coordinates relative to (½, ½), times ``scale`` × the element size."""
+    d = (x_rve - 0.5) * (scale * size)
+    p = centre + d
+    return p[seg]
+
+
+def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=None, title=None):
+    """The deformed macro mesh with each element's deformed micromesh inside it (Fig. 5).
+
+    Each element's first-Gauss-point RVE (deformed unit square, already carrying the local F and
+    bilinear mode) is scaled by ``scale`` × the element's reference size and drawn about the
+    element's deformed centre (mean of its deformed vertices). Elements of regions other than
+    the first (or those named in ``shade``) are shaded.
+    """
+    plt = _plt()
+    from matplotlib.collections import LineCollection, PolyCollection
+    run_dir = Path(run_dir)
+    files = snapshot_files(run_dir)
+    if not files:
+        return None
+    snap = Path(snap) if snap is not None else files[-1]
+    s = np.load(snap)
+    regions = [str(r) for r in s["regions"]]
+    topo = _topologies(run_dir, regions)
+    V = s["vertices"] + s["u_vertices"]                   # deformed vertices (n, 4, 2)
+    size = np.min(np.ptp(s["vertices"], axis=1), axis=1)  # reference element size (short side)
+    shade = set(shade) if shade is not None else set(regions[1:])
+    aspect = np.ptp(V[..., 1]) / max(np.ptp(V[..., 0]), 1e-12)
+    fig, ax = plt.subplots(figsize=(6.0, float(np.clip(6.0 * aspect, 3.0, 10.0))))
+    faces = ["#f2c9a0" if regions[k] in shade else "white" for k in s["region"]]
+    ax.add_collection(PolyCollection(V[:, _POLY], facecolors=faces, edgecolors="0.3",
+                                     linewidths=0.8))
+    segs = []
+    for c in range(len(V)):
+        k = int(s["region"][c])
+        if k < 0:
+            continue
+        x = s[f"rve_{regions[k]}"][c].astype(float)
+        if not np.all(np.isfinite(x)):
+            continue
+        segs.append(_segments_in_cell(x, topo[regions[k]]["segments"], V[c].mean(axis=0),
+                                      size[c], scale))
+    if segs:
+        ax.add_collection(LineCollection(np.concatenate(segs), colors="tab:blue",
+                                         linewidths=0.35))
+    ax.set_xlim(V[..., 0].min() - 0.05 * np.ptp(V[..., 0]), V[..., 0].max() + 0.05 * np.ptp(V[..., 0]))
+    ax.set_ylim(V[..., 1].min() - 0.05 * np.ptp(V[..., 1]), V[..., 1].max() + 0.05 * np.ptp(V[..., 1]))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    L = domain_length(run_dir)
+    strain = np.mean(s["u_vertices"][..., 0].max()) / L
+    ax.set_title(title or f"{run_dir.name}: deformed mesh and micromeshes, step {int(s['step'])},"
+                          f" grip strain {100 * strain:.1f} %")
+    fig.tight_layout()
+    out = Path(out or run_dir / f"deformed_micromeshes_step{int(s['step']):04d}.png")
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def _cell_near(s, p):
+    d = np.linalg.norm(s["mid"] - np.asarray(p, dtype=float), axis=1)
+    return int(np.argmin(d))
+
+
+def plot_rve_closeups(run_dir, snap=None, out=None, points=None, title=None):
+    """Deformed micromeshes (first Gauss point) of elements nearest to reference ``points``
+    (default: the middle, the middle of the top free surface, the top right corner: Fig. 9),
+    each with its undeformed micromesh in grey."""
+    plt = _plt()
+    from matplotlib.collections import LineCollection
+    run_dir = Path(run_dir)
+    files = snapshot_files(run_dir)
+    if not files:
+        return None
+    s = np.load(Path(snap) if snap is not None else files[-1])
+    regions = [str(r) for r in s["regions"]]
+    topo = _topologies(run_dir, regions)
+    lo, hi = s["vertices"].reshape(-1, 2).min(0), s["vertices"].reshape(-1, 2).max(0)
+    if points is None:
+        points = {"middle": 0.5 * (lo + hi), "free surface": [0.5 * (lo[0] + hi[0]), hi[1]],
+                  "corner": hi}
+    fig, axs = plt.subplots(1, len(points), figsize=(4.0 * len(points), 4.2))
+    axs = np.atleast_1d(axs)
+    for ax, (name, p) in zip(axs, points.items()):
+        c = _cell_near(s, p)
+        k = int(s["region"][c])
+        t = topo[regions[k]]
+        seg = t["segments"]
+        X = t["nodes"]
+        ax.add_collection(LineCollection(X[seg], colors="0.8", linewidths=0.6))
+        x = s[f"rve_{regions[k]}"][c].astype(float)
+        ax.add_collection(LineCollection(x[seg], colors="tab:blue", linewidths=0.7))
+        allx = np.concatenate([X, x])
+        ax.set_xlim(allx[:, 0].min() - 0.05, allx[:, 0].max() + 0.05)
+        ax.set_ylim(allx[:, 1].min() - 0.05, allx[:, 1].max() + 0.05)
+        ax.set_aspect("equal")
+        ax.set_title(f"{name} ({regions[k]}), element at "
+                     f"({s['mid'][c][0]:.2g}, {s['mid'][c][1]:.2g})", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(title or f"{run_dir.name}: deformed micromeshes (grey: reference), step "
+                          f"{int(s['step'])}", fontsize=10)
+    fig.tight_layout()
+    out = Path(out or run_dir / f"rve_closeups_step{int(s['step']):04d}.png")
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def plot_force_curves(run_dirs: dict, out, xlabel="grip displacement (mm)", use="u",
+                      title="force vs displacement"):
+    """Grip force curves of several runs ``{label: run_dir}`` on one axis."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for label, d in run_dirs.items():
+        f = read_forces(d)
+        x = f[use] * (100 if use == "strain" else 1)
+        ax.plot(x, f["F"], "-o", ms=3, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("grip force (α units)")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+def postprocess_run(run_dir, all_snapshots=False) -> list:
+    """All single-run figures of a run folder; returns the PNG paths written."""
+    run_dir = Path(run_dir)
+    outs = [plot_force_birefringence(run_dir), plot_extinction(run_dir)]
+    files = snapshot_files(run_dir)
+    for snap in (files if all_snapshots else files[-1:]):
+        outs.append(plot_deformed_micromeshes(run_dir, snap))
+    if files:
+        outs.append(plot_rve_closeups(run_dir, files[-1]))
+    return [o for o in outs if o is not None]
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv:
+        print(__doc__)
+        return 2
+    for d in argv:
+        for p in postprocess_run(d, all_snapshots=True):
+            print(p)
+        print(json.dumps({k: v for k, v in run_summary(d).items() if k != "step_wall_s"}))
+    if len(argv) > 1:
+        print(plot_force_curves({Path(d).name: d for d in argv},
+                                Path(argv[0]) / "force_curves.png"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
