@@ -86,6 +86,19 @@ def build_scene(scene: Scene, comm):
     for (name, _, c), n in zip(regions, counts):
         if c is not None and n == 0:
             raise SceneError(f"scene.regions: region {name!r} selects no cell")
+    # every cell in exactly one region ("rest" takes what the others leave); collective check
+    cover = np.zeros(rule.n_own_cells, dtype=int)
+    for _, _, c in regions:
+        if c is not None:
+            cover[np.asarray(c, dtype=np.int64)] += 1
+    has_rest = any(c is None for _, _, c in regions)
+    bad = comm.allreduce(np.array([int(np.count_nonzero(cover > 1)),
+                                   0 if has_rest else int(np.count_nonzero(cover == 0))]))
+    if bad[0]:
+        raise SceneError(f"scene.regions: {bad[0]} cells are selected by more than one region")
+    if bad[1]:
+        raise SceneError(f"scene.regions: {bad[1]} cells belong to no region (add a region with "
+                         f"select = \"rest\")")
     grips = [Grip(bc["name"], _facets(scene, msh, ft, names, bc, i), tuple(bc["displacement"]))
              for i, bc in enumerate(scene.bcs)]
     ld = dict(scene.tables["load"])

@@ -261,6 +261,8 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
                              f"{sel or 'none'}")
         if reg["physical"] is not None and mesh["type"] != "gmsh":
             raise SceneError(f"{where}.physical: needs a gmsh mesh (scene.mesh.type = \"gmsh\")")
+        if reg["select"] == "rest" and any(r["select"] == "rest" for r in regions):
+            raise SceneError(f"{where}.select: only one region may take the \"rest\"")
         if reg["name"] in names:
             raise SceneError(f"{where}.name: duplicate region name {reg['name']!r}")
         names.add(reg["name"])

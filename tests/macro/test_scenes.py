@@ -136,3 +136,18 @@ use_Q = true
 [output]
 extras = true
 '''
+
+
+@pytest.mark.mpi
+def test_overlapping_regions_rejected():
+    pytest.importorskip("dolfinx")
+    from mpi4py import MPI
+
+    from fe2_dolfinx.scenes.runner import build_scene
+    raw = copy.deepcopy(BASE)
+    raw["regions"].append({"name": "b", "model": "neo-hookean", "box": [[0, 0], [1, 1]]})
+    with pytest.raises(SceneError, match="more than one region"):
+        build_scene(parse_scene(raw), MPI.COMM_WORLD)
+    raw["regions"][0] = {"name": "a", "model": "neo-hookean", "box": [[2, 2], [3, 5]]}
+    with pytest.raises(SceneError, match="belong to no region"):
+        build_scene(parse_scene(raw), MPI.COMM_WORLD)
