@@ -22,7 +22,6 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -40,28 +39,10 @@ from fe2_dolfinx.micro.generate import GENERATOR_VERSION, generate_network  # no
 TARGET_500_S = 1.0  # issue 3: a 500-fibril micromesh generated in under 1 s on one core
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def machine_info() -> dict:
-    return {
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "cpu": cpu_name(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "generator": GENERATOR_VERSION,
-        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-    }
+    """Machine record (fe2_dolfinx.provenance) plus what this benchmark depends on."""
+    from fe2_dolfinx.provenance import machine_info as _mi
+    return {**_mi(), "generator": GENERATOR_VERSION}
 
 
 def time_it(fn, repeats):

@@ -43,7 +43,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -66,22 +65,10 @@ TARGETS = {"generate_500_s": 1.0, "warm_ms_per_point": 5.0, "state_bytes_per_poi
 F0 = np.array([[1.02, 0.0], [0.0, 1.0]])
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def machine_info() -> dict:
-    return {"platform": platform.platform(), "machine": platform.machine(), "cpu": cpu_name(),
-            "cpu_count": os.cpu_count(), "python": platform.python_version(),
-            "numpy": np.__version__, "scipy": scipy.__version__, "generator": GENERATOR_VERSION,
-            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-            "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
+    """Machine record (fe2_dolfinx.provenance) plus what this benchmark depends on."""
+    from fe2_dolfinx.provenance import machine_info as _mi
+    return {**_mi(), "generator": GENERATOR_VERSION}
 
 
 class _Timeout(Exception):

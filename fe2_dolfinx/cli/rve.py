@@ -22,13 +22,10 @@ Only numpy/scipy (and matplotlib for ``--plot``) are imported; no FEniCSx module
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import logging
 import math
-import os
 import platform
-import subprocess
 import sys
 from pathlib import Path
 
@@ -149,33 +146,13 @@ def _check(args) -> dict:
 
 
 # ------------------------------------------------------------------ provenance
-def _git_commit() -> str | None:
-    if os.environ.get("FE2_GIT_COMMIT"):
-        return os.environ["FE2_GIT_COMMIT"]
-    try:
-        p = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                           timeout=10, cwd=str(Path(__file__).resolve().parent))
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return p.stdout.strip() or None if p.returncode == 0 else None
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def provenance(inputs: dict, network_meta: dict | None = None) -> dict:
     """A provenance record: inputs, network metadata, versions, git commit, date, machine."""
     import numpy
     import scipy
 
     from .. import __version__
+    from ..provenance import git_commit, machine_info, utc_now
     return {
         "command": "fe2 rve",
         "argv": list(sys.argv),
@@ -183,10 +160,9 @@ def provenance(inputs: dict, network_meta: dict | None = None) -> dict:
         "network": network_meta,
         "versions": {"fe2_dolfinx": __version__, "python": platform.python_version(),
                      "numpy": numpy.__version__, "scipy": scipy.__version__},
-        "git_commit": _git_commit(),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-        "machine": {"platform": platform.platform(), "node": platform.node(),
-                    "cpu": _cpu_name(), "cpu_count": os.cpu_count()},
+        "git_commit": git_commit(),
+        "date": utc_now(),
+        "machine": machine_info(),
     }
 
 
