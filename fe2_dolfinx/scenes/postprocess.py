@@ -186,7 +186,8 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     Each element's first-Gauss-point RVE (deformed unit square, already carrying the local F and
     bilinear mode) is scaled by ``scale`` × the element's reference size and drawn about the
     element's deformed centre (mean of its deformed vertices). Elements of regions other than
-    the first (or those named in ``shade``) are shaded.
+    the first (or those named in ``shade``; default: a region named
+    like "wound" where there is one) are shaded.
     """
     plt = _plt()
     from matplotlib.collections import LineCollection, PolyCollection
@@ -200,7 +201,9 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     topo = _topologies(run_dir, regions)
     V = s["vertices"] + s["u_vertices"]                   # deformed vertices (n, 4, 2)
     size = np.min(np.ptp(s["vertices"], axis=1), axis=1)  # reference element size (short side)
-    shade = set(shade) if shade is not None else set(regions[1:])
+    if shade is None:   # the wound region where there is one, else every region but the first
+        shade = [r for r in regions if "wound" in r and len(regions) > 1] or regions[1:]
+    shade = set(shade)
     aspect = np.ptp(V[..., 1]) / max(np.ptp(V[..., 0]), 1e-12)
     fig, ax = plt.subplots(figsize=(6.0, float(np.clip(6.0 * aspect, 3.0, 10.0))))
     faces = ["#f2c9a0" if regions[k] in shade else "white" for k in s["region"]]

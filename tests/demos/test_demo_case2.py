@@ -1,0 +1,74 @@
+"""demos/demo_case2.py (scene 2, Case 2) at its --tiny size: runs, writes its figures, passes its
+own checks (every step converged, grip force monotone in extension), and is reproducible.
+
+Serial: the demo as a script in a subprocess, and two in-process tiny runs with the same seed
+compared. Under ``mpirun -n 2`` (``mpi``): the demo function is called in-process on every rank
+(collective), never through a subprocess.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dolfinx")
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO = REPO / "demos" / "demo_case2.py"
+
+
+def _load_demo():
+    spec = importlib.util.spec_from_file_location("demo_case2", DEMO)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _env():
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMI", "PMIX_"))}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+@pytest.mark.serial
+def test_demo_case2_tiny_script(tmp_path):
+    out = tmp_path / "case2"
+    proc = subprocess.run([sys.executable, str(DEMO), "--tiny", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600, cwd=str(REPO), env=_env())
+    assert proc.returncode == 0, f"demo failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert "checks passed" in proc.stdout
+    s = json.loads((out / "demo_summary.json").read_text())
+    assert s["status"] == "completed" and s["micro_failures"] >= 0 and s["q_ratio_max"] is not None
+    for name in ("force_retardation.png", "extinction_angle.png"):
+        assert (out / name).stat().st_size > 10_000, name
+    assert list(out.glob("deformed_micromeshes_step*.png"))
+    assert list(out.glob("rve_closeups_step*.png"))
+    probe = (out / "snapshots" / "probe.csv").read_text().splitlines()
+    assert len(probe) == s["steps"] + 1 and "gamma_yy" in probe[0]
+
+
+@pytest.mark.serial
+def test_demo_case2_reproducible(tmp_path):
+    demo = _load_demo()
+    a = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_path / "a")])
+    b = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_path / "b")])
+    fa = np.loadtxt(tmp_path / "a" / "forces.csv", delimiter=",", skiprows=1)
+    fb = np.loadtxt(tmp_path / "b" / "forces.csv", delimiter=",", skiprows=1)
+    assert fa.shape == fb.shape
+    np.testing.assert_allclose(fa, fb, rtol=1e-10, atol=1e-10)
+    assert a["steps"] == b["steps"]
+
+
+@pytest.mark.mpi
+def test_demo_case2_tiny_collective(tmp_out):
+    demo = _load_demo()
+    s = demo.run_demo(["--tiny", "--out", str(tmp_out / "case2")])
+    assert s["ranks"] >= 1
+    demo.check(s)                       # same summary on every rank (broadcast)

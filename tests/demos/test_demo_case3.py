@@ -1,0 +1,59 @@
+"""demos/demo_case3.py (scene 3, Case 3: normal, wound, mixed) at its --tiny size: runs, writes
+its figures, passes its own checks (every step of every run converged, grip forces monotone).
+
+Serial: the demo as a script in a subprocess. Under ``mpirun -n 2`` (``mpi``): the demo function
+in-process on every rank (collective).
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("dolfinx")
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO = REPO / "demos" / "demo_case3.py"
+
+
+def _load_demo():
+    spec = importlib.util.spec_from_file_location("demo_case3", DEMO)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _env():
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMI", "PMIX_"))}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+@pytest.mark.serial
+def test_demo_case3_tiny_script(tmp_path):
+    out = tmp_path / "case3"
+    proc = subprocess.run([sys.executable, str(DEMO), "--tiny", "--out", str(out)],
+                          capture_output=True, text=True, timeout=900, cwd=str(REPO), env=_env())
+    assert proc.returncode == 0, f"demo failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert "checks passed" in proc.stdout
+    s = json.loads((out / "demo_summary.json").read_text())
+    assert set(s["runs"]) == {"normal", "wound", "mixed"}
+    assert (out / "force_curves.png").stat().st_size > 10_000
+    assert set(s["force_ratios_to_normal"]) == {"normal", "wound", "mixed"}
+    for kind in s["runs"]:
+        assert list((out / kind).glob("deformed_micromeshes_step*.png")), kind
+        assert list((out / kind).glob("rve_closeups_step*.png")), kind
+
+
+@pytest.mark.mpi
+def test_demo_case3_tiny_collective(tmp_out):
+    demo = _load_demo()
+    s = demo.run_demo(["--tiny", "--only", "normal,mixed", "--no-plots",
+                       "--out", str(tmp_out / "case3")])
+    demo.check(s)
