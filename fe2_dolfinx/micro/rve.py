@@ -74,6 +74,25 @@ def drive_modes(Y: np.ndarray, l: float, with_H: bool) -> np.ndarray:
     return M.reshape(2 * nb, m)
 
 
+def _concatenate(parts: list) -> MicroResponse:
+    """One response from the responses of consecutive point batches."""
+    def cat(vals):
+        return None if vals[0] is None else np.concatenate(vals)
+    out = MicroResponse(P=cat([r.P for r in parts]), state=None,
+                        converged=cat([r.converged for r in parts]),
+                        iterations=cat([r.iterations for r in parts]),
+                        residual=cat([r.residual for r in parts]))
+    for k in ("dPdF", "Q", "dQdF", "dPdH", "dQdH", "stable"):
+        setattr(out, k, cat([getattr(r, k) for r in parts]))
+    out.extras = {k: np.concatenate([r.extras[k] for r in parts]) for k in parts[0].extras}
+    st = [r.state for r in parts]
+    out.state = ArrayState(sum(x.n for x in st), {k: np.concatenate([x.arrays[k] for x in st])
+                                                   for k in st[0].arrays})
+    out.info = {k: sum(r.info[k] for r in parts) for k in parts[0].info}
+    out.info["batches"] = len(parts)
+    return out
+
+
 @dataclass(eq=False)
 class NetworkRVE:
     """Network RVE micro model (implements :class:`~.protocol.MicroModel`).
@@ -91,6 +110,7 @@ class NetworkRVE:
         store_sensitivities: keep dx_free/dθ in the state for the first-order predictor, in
             float16 (``Y_DTYPE``): it only seeds Newton, so 3 significant digits are plenty, and
             it halves the persistent state (500 fibrils: 69 kB per point instead of 112 kB).
+        batch_size: points evaluated together (bounds memory; see :meth:`evaluate`).
         max_substeps: largest number of continuation substeps tried for a point that fails
             (2, 4, ... up to this; 1 disables).
         q_form: "objective" (derived, ``docs/theory.md`` §5; Q = 0 without H) or "paper"
@@ -108,6 +128,7 @@ class NetworkRVE:
     store_sensitivities: bool = True
     q_form: str = "objective"
     max_substeps: int = 8
+    batch_size: int = 64
     name: str = "network"
 
     supports_Q = True
@@ -303,6 +324,21 @@ class NetworkRVE:
         return eq
 
     def evaluate(self, kin: Kinematics, state: ArrayState, want: Want = Want()) -> MicroResponse:
+        """Evaluate all points (pure, not collective), in batches of ``batch_size`` points.
+
+        Batches bound the memory of the vectorised assembly (the local stiffness of one
+        500-fibril point is ~1 MB, and a few temporaries of that size are alive at once) while
+        keeping the per-batch vectorisation; results do not depend on the batch size.
+        """
+        n = kin.n
+        bs = max(1, int(self.batch_size))
+        if n <= bs:
+            return self._evaluate_batch(kin, state, want)
+        parts = [self._evaluate_batch(kin.take(slice(i, i + bs)), state.take(np.arange(i, min(n, i + bs))), want)
+                 for i in range(0, n, bs)]
+        return _concatenate(parts)
+
+    def _evaluate_batch(self, kin: Kinematics, state: ArrayState, want: Want) -> MicroResponse:
         t0 = time.perf_counter()
         n = kin.n
         F, H = kin.F, kin.H

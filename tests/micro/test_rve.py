@@ -94,3 +94,23 @@ def test_real_networks_solve(shared_networks_dir):
             assert r.converged.all(), (f.name, e, r.iterations, r.residual)
             st = r.state
         assert r.P[0, 0, 0] > 0, f.name
+
+
+def test_batch_size_does_not_change_results():
+    """Batches bound memory; the answer is the same to the Newton tolerance (1e-9 relative:
+    the block-diagonal factorisation's ordering depends on the batch, nothing else does)."""
+    net = generated(60, 0.3, 88, 1)
+    rng = np.random.default_rng(0)
+    n = 7
+    F = np.eye(2) + 0.03 * rng.standard_normal((n, 2, 2))
+    H = 0.1 * rng.standard_normal((n, 2, 2, 2))
+    H = 0.5 * (H + H.transpose(0, 1, 3, 2))
+    a = NetworkRVE(net, angular=AngularSpring(K=0.5), averaging_length=0.1)
+    b = NetworkRVE(net, angular=AngularSpring(K=0.5), averaging_length=0.1, batch_size=3)
+    ra = a.evaluate(Kinematics(F, H), a.initial_state(n), Want(True, True, True))
+    rb = b.evaluate(Kinematics(F, H), b.initial_state(n), Want(True, True, True))
+    assert rb.info["batches"] == 3 and rb.state.n == n
+    for k in ("P", "dPdF", "Q", "dQdF", "dPdH", "dQdH"):
+        x, y = getattr(ra, k), getattr(rb, k)
+        assert np.allclose(x, y, rtol=1e-7, atol=1e-7 * np.abs(x).max()), k
+    assert np.allclose(ra.extras["gamma"], rb.extras["gamma"], rtol=1e-7)
