@@ -157,6 +157,7 @@ def launch(part: str, ranks: int, args) -> dict:
         subprocess.run(cmd, check=True, env=env, stdin=subprocess.DEVNULL)
         d = json.loads(res.read_text())
         d["launch_wall_s"] = time.perf_counter() - t
+        d["loadavg_after"] = os.getloadavg()   # the machine may be shared: say how busy it was
         return d
 
 
@@ -176,7 +177,8 @@ def main(argv=None) -> int:
 
     if args.child:
         import logging
-        logging.basicConfig(level=logging.WARNING)
+        logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+        logging.getLogger("fe2_dolfinx.macro.solver").setLevel(logging.INFO)   # step progress
         d = child_network(args) if args.child == "network" else child_analytic(args)
         from mpi4py import MPI
         if MPI.COMM_WORLD.rank == 0:
@@ -184,7 +186,8 @@ def main(argv=None) -> int:
         return 0
 
     result = {"benchmark": "bench_macro", "date": datetime.date.today().isoformat(),
-              "machine": machine_info(), "args": vars(args), "network": [], "analytic": []}
+              "machine": machine_info(), "loadavg_before": os.getloadavg(), "args": vars(args),
+              "network": [], "analytic": []}
     for n in args.ranks:
         if not args.skip_network:
             d = launch("network", n, args)
@@ -197,6 +200,7 @@ def main(argv=None) -> int:
                   ", ".join(f"{k} {v:.3f} s" for k, v in pi.items()) +
                   f"; micro its {last['micro_iterations']}; |R| " +
                   " ".join(f"{h:.1e}" for h in last["residual_history"]), flush=True)
+            _write(result, args)
         if not args.skip_analytic:
             d = launch("analytic", n, args)
             result["analytic"].append(d)
@@ -204,12 +208,21 @@ def main(argv=None) -> int:
                 print(f"analytic ranks {n}: mesh {c['mesh']} ({c['dofs']} dofs): FE2 "
                       f"{c['fe2_s']:.3f} s, UFL {c['ufl_s']:.3f} s, ratio {c['ratio']:.2f} "
                       f"(Newton its {c['newton_iterations']})", flush=True)
-    if not args.no_write:
-        out = ROOT / "benchmarks" / "results" / f"bench_macro-{result['date']}.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1))
+            _write(result, args)
+    out = _write(result, args)
+    if out:
         print(f"wrote {out}")
     return 0
+
+
+def _write(result: dict, args):
+    """(Re)write the results file (after every part, so a long run keeps what it measured)."""
+    if args.no_write:
+        return None
+    out = ROOT / "benchmarks" / "results" / f"bench_macro-{result['date']}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    return out
 
 
 if __name__ == "__main__":

@@ -65,7 +65,8 @@ def _cells(scene, rule, ct, names, reg, i):
     if p not in names or names[p][0] != 2:
         raise SceneError(f"scene.regions[{i}].physical: no physical surface named {p!r} "
                          f"(have {sorted(k for k, v in names.items() if v[0] == 2)})")
-    return ct.indices[ct.values == names[p][1]]
+    cells = ct.indices[ct.values == names[p][1]]
+    return cells[cells < rule.n_own_cells]          # cell tags include ghost cells
 
 
 def build_scene(scene: Scene, comm):
