@@ -282,6 +282,8 @@ class Coupler:
                 out.setdefault("Q", np.zeros((n, 2)))[r.points] = resp.Q
             for k, val in (resp.extras or {}).items():
                 val = np.asarray(val, dtype=float)
+                if not (val.ndim == 1 or val.shape[1:] in ((2,), (2, 2))):
+                    continue      # per-segment data (its length is the micromesh's): not a field
                 if k not in out:
                     out[k] = np.full((n,) + val.shape[1:], np.nan)
                 out[k][r.points] = val

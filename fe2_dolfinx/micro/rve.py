@@ -331,12 +331,35 @@ class NetworkRVE:
         keeping the per-batch vectorisation; results do not depend on the batch size.
         """
         n = kin.n
+        if n == 0:          # a rank may own no point of this model's region
+            return self._empty_response(kin, state, want)
         bs = max(1, int(self.batch_size))
         if n <= bs:
             return self._evaluate_batch(kin, state, want)
         parts = [self._evaluate_batch(kin.take(slice(i, i + bs)), state.take(np.arange(i, min(n, i + bs))), want)
                  for i in range(0, n, bs)]
         return _concatenate(parts)
+
+    def _empty_response(self, kin: Kinematics, state: ArrayState, want: Want) -> MicroResponse:
+        z = lambda *shape: np.zeros((0,) + shape)   # noqa: E731
+        with_H = kin.H is not None
+        r = MicroResponse(P=z(2, 2), state=state, converged=np.zeros(0, bool),
+                          iterations=np.zeros(0, int), residual=z())
+        if want.tangent:
+            r.dPdF = z(2, 2, 2, 2)
+            r.dPdH = z(2, 2, 2, 2, 2) if with_H else None
+        if want.Q:
+            r.Q = z(2)
+            if want.tangent:
+                r.dQdF = z(2, 2, 2)
+                r.dQdH = z(2, 2, 2, 2) if with_H else None
+        if want.extras:
+            r.extras = {k: z(*shape) for k, shape in (("Omega", (2, 2)), ("cauchy", (2, 2)),
+                                                       ("gamma", ()), ("gamma_xx", ()),
+                                                       ("gamma_yy", ()), ("phi", ()))}
+        r.info = dict(seconds=0.0, seconds_equilibrium=0.0, substep_points=0, factorizations=0,
+                      failed=0, barrier_points=0)
+        return r
 
     def _evaluate_batch(self, kin: Kinematics, state: ArrayState, want: Want) -> MicroResponse:
         t0 = time.perf_counter()

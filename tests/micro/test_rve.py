@@ -114,3 +114,12 @@ def test_batch_size_does_not_change_results():
         x, y = getattr(ra, k), getattr(rb, k)
         assert np.allclose(x, y, rtol=1e-7, atol=1e-7 * np.abs(x).max()), k
     assert np.allclose(ra.extras["gamma"], rb.extras["gamma"], rtol=1e-7)
+
+
+def test_zero_points():
+    """A rank may own no point of a region: evaluate must return empty arrays, not raise."""
+    m = NetworkRVE(generated(40, seed=1), angular=AngularSpring(K=0.5))
+    H = np.zeros((0, 2, 2, 2))
+    r = m.evaluate(Kinematics(np.zeros((0, 2, 2)), H), m.initial_state(0), Want(True, True, True))
+    assert r.P.shape == (0, 2, 2) and r.dPdH.shape == (0, 2, 2, 2, 2, 2) and r.Q.shape == (0, 2)
+    assert r.converged.shape == (0,) and r.extras["Omega"].shape == (0, 2, 2)
