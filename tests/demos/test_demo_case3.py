@@ -53,10 +53,8 @@ def test_demo_case3_tiny_script(tmp_path):
 
 @pytest.mark.mpi
 def test_demo_case3_tiny_collective(tmp_out):
-    # normal and wound only: the mixed run needs every rank to own a cell of each region today
-    # (NetworkRVE.evaluate with 0 points raises in micro/rve.py _initial_guess; with the 3 x 3
-    # tiny mesh one of 2 ranks owns no wound cell). Reported; mixed is covered serially.
+    # all three, mixed included: with the 3 x 3 tiny mesh one of 2 ranks owns no wound cell,
+    # so this also covers a region with zero owned points on a rank
     demo = _load_demo()
-    s = demo.run_demo(["--tiny", "--only", "normal,wound", "--no-plots",
-                       "--out", str(tmp_out / "case3")])
+    s = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "case3")])
     demo.check(s)
