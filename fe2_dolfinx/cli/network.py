@@ -19,6 +19,7 @@ import math
 from pathlib import Path
 
 from ..errors import InputError
+from ._checks import check_int as _int
 
 log = logging.getLogger(__name__)
 
@@ -26,15 +27,6 @@ __all__ = ["add_parser"]
 
 
 # ------------------------------------------------------------------ value checks
-def _int(name: str, text, *, minimum: int) -> int:
-    try:
-        v = int(str(text), 10)
-    except ValueError:
-        v = None
-    if v is None or v < minimum:
-        what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
-        raise InputError(f"{name}: expected {what}, got {text}")
-    return v
 
 
 def _float(name: str, text, *, minimum: float | None = None, what: str = "a number") -> float:

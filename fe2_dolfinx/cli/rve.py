@@ -30,6 +30,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
+from ._checks import check_int as _int
 
 log = logging.getLogger(__name__)
 
@@ -49,15 +50,6 @@ def _float(name, text, *, what="a finite number", ok=lambda v: True) -> float:
     return v
 
 
-def _int(name, text, *, minimum: int) -> int:
-    try:
-        v = int(str(text), 10)
-    except ValueError:
-        v = None
-    if v is None or v < minimum:
-        what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
-        raise InputError(f"{name}: expected {what}, got {text}")
-    return v
 
 
 def _parse_generate(text):
