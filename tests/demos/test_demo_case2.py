@@ -7,9 +7,7 @@ compared. Under ``mpirun -n 2`` (``mpi``): the demo function is called in-proces
 """
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,29 +17,17 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
+from _demo_util import demo_env, load_demo  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "demos" / "demo_case2.py"
-
-
-def _load_demo():
-    spec = importlib.util.spec_from_file_location("demo_case2", DEMO)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _env():
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMI", "PMIX_"))}
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
-    env["MPLBACKEND"] = "Agg"
-    return env
 
 
 @pytest.mark.serial
 def test_demo_case2_tiny_script(tmp_path):
     out = tmp_path / "case2"
     proc = subprocess.run([sys.executable, str(DEMO), "--tiny", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600, cwd=str(REPO), env=_env())
+                          capture_output=True, text=True, timeout=600, cwd=str(REPO), env=demo_env())
     assert proc.returncode == 0, f"demo failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     assert "checks passed" in proc.stdout
     s = json.loads((out / "demo_summary.json").read_text())
@@ -56,7 +42,7 @@ def test_demo_case2_tiny_script(tmp_path):
 
 @pytest.mark.serial
 def test_demo_case2_reproducible(tmp_path):
-    demo = _load_demo()
+    demo = load_demo("demo_case2")
     a = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_path / "a")])
     b = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_path / "b")])
     fa = np.loadtxt(tmp_path / "a" / "forces.csv", delimiter=",", skiprows=1)
@@ -68,7 +54,7 @@ def test_demo_case2_reproducible(tmp_path):
 
 @pytest.mark.mpi
 def test_demo_case2_tiny_collective(tmp_out):
-    demo = _load_demo()
+    demo = load_demo("demo_case2")
     s = demo.run_demo(["--tiny", "--out", str(tmp_out / "case2")])
     assert s["ranks"] >= 1
     demo.check(s)                       # same summary on every rank (broadcast)

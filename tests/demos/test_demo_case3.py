@@ -6,9 +6,7 @@ in-process on every rank (collective).
 """
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,29 +15,17 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
+from _demo_util import demo_env, load_demo  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "demos" / "demo_case3.py"
-
-
-def _load_demo():
-    spec = importlib.util.spec_from_file_location("demo_case3", DEMO)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _env():
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMI", "PMIX_"))}
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
-    env["MPLBACKEND"] = "Agg"
-    return env
 
 
 @pytest.mark.serial
 def test_demo_case3_tiny_script(tmp_path):
     out = tmp_path / "case3"
     proc = subprocess.run([sys.executable, str(DEMO), "--tiny", "--out", str(out)],
-                          capture_output=True, text=True, timeout=900, cwd=str(REPO), env=_env())
+                          capture_output=True, text=True, timeout=900, cwd=str(REPO), env=demo_env())
     assert proc.returncode == 0, f"demo failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     assert "checks passed" in proc.stdout
     s = json.loads((out / "demo_summary.json").read_text())
@@ -55,6 +41,6 @@ def test_demo_case3_tiny_script(tmp_path):
 def test_demo_case3_tiny_collective(tmp_out):
     # all three, mixed included: with the 3 x 3 tiny mesh one of 2 ranks owns no wound cell,
     # so this also covers a region with zero owned points on a rank
-    demo = _load_demo()
+    demo = load_demo("demo_case3")
     s = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "case3")])
     demo.check(s)
