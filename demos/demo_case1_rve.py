@@ -33,8 +33,9 @@
 #   "S_xx"; the Cauchy stress σ_xx = P_xx / (1 + e) (F_yy = 1 here) is fitted too;
 # * **averaging_length = 1**: stresses are in α per RVE length (P ∝ 1/l);
 # * orientation distributions: axial von Mises with κ ∈ {0, 0.5, 1, 2} about 0° and 90°
-#   (κ = 0 once), 3 realisations each, distinct seeds ``seed_base + 10 i + j``; networks
-#   cleaned with ``merge_tol = 1e-3``;
+#   (κ = 0 once), 2 realisations each (14 RVEs per size), distinct seeds ``seed_base + 10 i + j``; networks
+#   cleaned with ``merge_tol = 1e-3``; up to 300 Newton iterations per micro solve (the default
+#   100 is too few for x-aligned networks, see the study file);
 # * "tight" means r² ≥ 0.95 for the three deciding fits (Ω_xx linear, P/L0 polynomial and power
 #   law), fixed before the runs; the representative size is the smallest from which on every
 #   size is tight.

@@ -48,7 +48,7 @@ _KEYS = {
     "study": {"name", "description", "path", "strain", "steps"},
     "networks": {"fibrils", "kappas", "mean_angles", "replicates", "seed_base", "merge_tol"},
     "model": {"alpha", "beta", "K", "rotations", "primary_rotation", "chord_replicates",
-              "chord_fibrils", "cap",
+              "chord_fibrils", "newton_max_iter", "cap",
               "cap_offset", "theta_barrier", "averaging_length", "max_halvings"},
     "analysis": {"r2_tight"},
     "small": {"fibrils", "distributions", "replicates", "steps", "chord_replicates",
@@ -182,6 +182,7 @@ def run_task(task: dict, cfg: dict, network=None) -> dict:
         network, the affine P and σ at the same strains, and wall times.
     """
     from ..micro.affine import AffineNetwork
+    from ..micro.equilibrium import NewtonOptions
     from ..micro.laws import AngularSpring, ExponentialLaw
     from ..micro.loadpath import LoadPathOptions, run_load_path
     from ..micro.rve import NetworkRVE
@@ -199,7 +200,8 @@ def run_task(task: dict, cfg: dict, network=None) -> dict:
     rve = NetworkRVE(net, law=law,
                      angular=AngularSpring(K=float(m["K"]), theta_barrier=float(m["theta_barrier"])),
                      rotation=task["rotation"], cap=m["cap"], cap_offset=float(m["cap_offset"]),
-                     averaging_length=float(m["averaging_length"]), max_substeps=1)
+                     averaging_length=float(m["averaging_length"]), max_substeps=1,
+                     newton=NewtonOptions(max_iter=int(m["newton_max_iter"])))
     halv = m["max_halvings"]
     halv = int(halv.get(task["rotation"], 6)) if isinstance(halv, dict) else int(halv)
     t1 = time.perf_counter()
