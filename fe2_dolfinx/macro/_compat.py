@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["quadrature_element", "quadrature_space", "vector_space", "dg0_space", "form",
            "expression", "eval_expression", "petsc_vec", "set_bc", "fix_coordinate_element",
-           "read_gmsh", "XDMFFile", "create_rectangle", "make_quadrature", "quiet_jit_logging", "PETSc", "fpetsc"]
+           "read_gmsh", "XDMFFile", "create_rectangle", "make_quadrature", "apply_lifting", "quiet_jit_logging", "PETSc", "fpetsc"]
 
 
 def quadrature_element(cell, degree: int, dim: int):
@@ -119,6 +119,11 @@ def make_quadrature(msh, degree: int):
     name = msh.topology.cell_name()
     X, W = basix.make_quadrature(getattr(basix.CellType, name), degree)
     return np.asarray(X, dtype=float), np.asarray(W, dtype=float)
+
+
+def apply_lifting(b, forms, bcs, x0, scale: float = 1.0) -> None:
+    """``b -= scale A_j (g_j - x0_j)`` (the Dirichlet lifting). 0.9: ``alpha=`` for ``scale=``."""
+    fpetsc.apply_lifting(b, forms, bcs=bcs, x0=x0, scale=scale)
 
 
 def create_rectangle(comm, corners, divisions):

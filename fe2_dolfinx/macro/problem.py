@@ -110,11 +110,15 @@ class GripProblem:
         """Discard trial material states."""
 
     # ------------------------------------------------------------------ load
+    def set_bc_values(self, lam: float) -> None:
+        """Set the grip values to ``lam`` times their full-load displacement (u untouched)."""
+        for const, full in self._bc_consts:
+            const.value = lam * full
+
     def set_load(self, lam: float) -> None:
         """Set the grip values to ``lam`` times their full-load displacement and write them into
         ``u`` (so the iterate satisfies the BCs). Collective (ghost update)."""
-        for const, full in self._bc_consts:
-            const.value = lam * full
+        self.set_bc_values(lam)
         fpetsc.set_bc(_compat.petsc_vec(self.u), self.bcs)
         self.u.x.scatter_forward()
         self.invalidate()

@@ -49,8 +49,12 @@ class LoadPath:
         grow_below: a step is easy if SNES needed at most this many iterations.
         cutback: factor applied to the increment after a failed step.
         max_cutbacks: consecutive cut-backs allowed before giving up.
-        predictor: ``"extrapolate"`` (linear in lam from the last two converged states) or
-            ``"previous"`` (last converged state with the new grip values).
+        predictor: initial guess of a step. ``"tangent"``: one linear solve with the tangent at
+            the last converged state for the grip increment (smooth; without it the whole grip
+            move lands in the first element column, which a network RVE may not survive);
+            ``"extrapolate"``: linear in lam from the last two converged states (the tangent
+            predictor for the first step); ``"previous"``: the last converged state with the
+            new grip values.
     """
 
     initial_step: float = 0.1
@@ -60,7 +64,7 @@ class LoadPath:
     grow_below: int = 4
     cutback: float = 0.5
     max_cutbacks: int = 8
-    predictor: str = "extrapolate"
+    predictor: str = "tangent"
 
     def __post_init__(self):
         if not 0 < self.min_step <= self.initial_step <= 1:
@@ -71,9 +75,9 @@ class LoadPath:
         if not self.growth >= 1 or not 0 < self.cutback < 1:
             raise ValueError(f"LoadPath: expected growth >= 1 and 0 < cutback < 1, got "
                              f"growth={self.growth}, cutback={self.cutback}")
-        if self.predictor not in ("extrapolate", "previous"):
-            raise ValueError(f"LoadPath.predictor: expected 'extrapolate' or 'previous', "
-                             f"got {self.predictor!r}")
+        if self.predictor not in ("tangent", "extrapolate", "previous"):
+            raise ValueError(f"LoadPath.predictor: expected 'tangent', 'extrapolate' or "
+                             f"'previous', got {self.predictor!r}")
 
 
 @dataclass
@@ -167,9 +171,12 @@ class MacroSolver:
                  lam_old: float, lam_older: float) -> tuple[int, int]:
         prob = self.problem
         u = prob.u
-        if self.path.predictor == "extrapolate" and u_older is not None and lam_old > lam_older:
+        pred = self.path.predictor
+        if pred == "extrapolate" and u_older is not None and lam_old > lam_older:
             s = (lam - lam_old) / (lam_old - lam_older)
             u.x.array[:] = u_old + s * (u_old - u_older)
+        elif pred in ("tangent", "extrapolate"):
+            self._tangent_predictor(lam, u_old)
         else:
             u.x.array[:] = u_old
         prob.set_load(lam)
@@ -187,6 +194,45 @@ class MacroSolver:
         inside = sum(tm.since(snap).values())
         tm.t["solve"] += max(time.perf_counter() - t0 - inside, 0.0)
         return reason, self.snes.getIterationNumber()
+
+    def _tangent_predictor(self, lam: float, u_old: np.ndarray) -> None:
+        """u = u_old + du with K(u_old) du = lifting of the grip increment. Collective.
+
+        K is the consistent tangent at the converged state (one tangent sweep of the micro
+        models from their committed states); the residual there is zero to solver tolerance,
+        so du_f = -K_ff^-1 K_fb dg and du_b = dg.
+        """
+        prob, u, tm = self.problem, self.problem.u, self.problem.timings
+        u.x.array[:] = u_old
+        u.x.scatter_forward()
+        x_old = _compat.petsc_vec(u).copy()
+        prob.J(self.snes, x_old, prob.A, prob.A)           # tangent at the converged state
+        prob.set_bc_values(lam)
+        b = x_old.duplicate()
+        du = x_old.duplicate()
+        with tm("assembly"):
+            with b.localForm() as bl:
+                bl.set(0.0)
+            _compat.apply_lifting(b, [prob.a], [prob.bcs], [x_old], 1.0)   # b_f = -K_fb dg
+        with tm("communication"):
+            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        _compat.set_bc(b, prob.bcs, x_old, 1.0)                             # b_b = dg
+        with tm("solve"):
+            ksp = self.snes.getKSP()
+            ksp.setOperators(prob.A)
+            ksp.solve(b, du)
+        ok = ksp.getConvergedReason() > 0 and np.isfinite(du.norm())
+        if ok:
+            x_old.axpy(1.0, du)
+            x_old.copy(_compat.petsc_vec(u))
+        u.x.scatter_forward()
+        if not ok:                      # singular tangent (e.g. a slack network): plain guess
+            u.x.array[:] = u_old
+            if self.comm.rank == 0:
+                log.info("  tangent predictor failed (KSP reason %d); using the previous state",
+                         ksp.getConvergedReason())
+        for v in (b, du, x_old):
+            v.destroy()
 
     # ------------------------------------------------------------------ load path
     def solve(self, target: float = 1.0) -> list[StepRecord]:
