@@ -49,12 +49,13 @@ class LoadPath:
         grow_below: a step is easy if SNES needed at most this many iterations.
         cutback: factor applied to the increment after a failed step.
         max_cutbacks: consecutive cut-backs allowed before giving up.
-        predictor: initial guess of a step. ``"tangent"``: one linear solve with the tangent at
-            the last converged state for the grip increment (smooth; without it the whole grip
-            move lands in the first element column, which a network RVE may not survive);
-            ``"extrapolate"``: linear in lam from the last two converged states (the tangent
-            predictor for the first step); ``"previous"``: the last converged state with the
-            new grip values.
+        predictor: initial guess of a step. ``"extrapolate"`` (default): linear in lam from the
+            last two converged states (a secant: it follows the stiffening of a network better
+            than the tangent and costs nothing), the tangent predictor for the first step;
+            ``"tangent"``: one linear solve with the tangent at the last converged state for
+            the grip increment (one tangent sweep + one LU per step); ``"previous"``: the last
+            converged state with the new grip values (the whole grip move then lands in the
+            first element column, which a network RVE may not survive).
     """
 
     initial_step: float = 0.1
@@ -64,7 +65,7 @@ class LoadPath:
     grow_below: int = 4
     cutback: float = 0.5
     max_cutbacks: int = 8
-    predictor: str = "tangent"
+    predictor: str = "extrapolate"
 
     def __post_init__(self):
         if not 0 < self.min_step <= self.initial_step <= 1:

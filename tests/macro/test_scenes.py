@@ -93,7 +93,15 @@ def test_cli_runs_scene(tmp_out):
         p.write_text(_scene_text())
     MPI.COMM_WORLD.barrier()
     out = tmp_out / "run"
-    assert main(["run", str(p), "--out", str(out)]) == 0
+    import logging
+    root, pkg = logging.getLogger(), logging.getLogger("fe2_dolfinx")
+    saved = (list(root.handlers), root.level, pkg.level)
+    try:
+        assert main(["run", str(p), "--out", str(out)]) == 0
+    finally:   # the CLI installs handlers on pytest's captured stream: put the old ones back
+        root.handlers[:] = saved[0]
+        root.setLevel(saved[1])
+        pkg.setLevel(saved[2])
     MPI.COMM_WORLD.barrier()
     rows = list(csv.DictReader(open(out / "forces.csv")))
     assert float(rows[-1]["load"]) == 1.0
