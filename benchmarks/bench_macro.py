@@ -28,7 +28,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -40,21 +39,12 @@ sys.path.insert(0, str(ROOT))
 PY = "/usr/bin/python3"
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def machine_info() -> dict:
-    import numpy as np
-    return {"platform": platform.platform(), "machine": platform.machine(), "cpu": cpu_name(),
-            "cpu_count": os.cpu_count(), "python": platform.python_version(),
-            "numpy": np.__version__, "host": platform.node()}
+    """The shared machine record (fe2_dolfinx.provenance), with ``host`` as before."""
+    from fe2_dolfinx.provenance import machine_info as _mi
+    info = _mi()
+    info["host"] = info["node"]
+    return info
 
 
 # ---------------------------------------------------------------------- children (under MPI)
