@@ -9,8 +9,10 @@ Life cycle of the micro state (per region):
   deterministic and independent of the rank count (a point's sequence of starts depends only on
   the global sequence of macro iterates).
 * the memo: the last evaluation (F, H, responses). Residual and Jacobian at the same iterate
-  share it; a Jacobian call whose memo lacks the tangent re-evaluates from the memo's trial
-  state with ``want.tangent=True`` (a network RVE then converges in 0 iterations).
+  share it. By default (``eager_tangent``) every evaluation also computes the tangent, so the
+  Jacobian call is a memo hit; otherwise a Jacobian call whose memo lacks the tangent
+  re-evaluates from the memo's trial state with ``want.tangent=True`` (a network RVE then
+  converges in 0 iterations but factorises again).
 
 Only owned Gauss points are evaluated (never ghosts); ghost entries of the fields are filled by
 ``scatter_forward``. Failures are reported by the return value (local ``ok``), never raised, so
@@ -130,18 +132,25 @@ class Coupler:
         use_H: pass H = grad grad u (the element's bilinear mode for Q1) to the models.
         warm_start: ``"latest"`` or ``"committed"`` (see module docstring).
         timings: shared :class:`Timings` (a new one if None).
+        eager_tangent: ask for the tangent with every residual evaluation (default). A network
+            RVE then gets its tangent from the Newton factorisation it already has (by
+            refinement), while a separate Jacobian call at the same iterate would factorise
+            every point again (about a third of the micro time before). Costs the tangents of
+            the last residual of a step and of rejected line-search trials.
 
     Collective: construction (creates Functions and Expressions).
     """
 
     def __init__(self, u, rule: QuadratureRule, regions: list[Region], comm, *, use_Q: bool,
-                 use_H: bool, warm_start: str = "latest", timings: Timings | None = None):
+                 use_H: bool, warm_start: str = "latest", timings: Timings | None = None,
+                 eager_tangent: bool = True):
         if warm_start not in ("latest", "committed"):
             raise ValueError(f"warm_start: expected 'latest' or 'committed', got {warm_start!r}")
         self.u, self.rule, self.comm = u, rule, comm
         self.regions = regions
         self.use_Q, self.use_H, self.warm_start = bool(use_Q), bool(use_H), warm_start
         self.timings = timings or Timings()
+        self.eager_tangent = bool(eager_tangent)
         self.stats = MicroStats()
         cover = np.zeros(rule.n_own, dtype=int)
         for r in regions:
@@ -185,6 +194,7 @@ class Coupler:
         """
         with self.timings("other"):
             F, H = self.kinematics()
+        tangent = tangent or self.eager_tangent
         m = self._memo
         same = (m is not None and np.array_equal(F, m.F)
                 and (H is None or np.array_equal(H, m.H)))

@@ -4,7 +4,8 @@ Many RVE instances (one per Gauss point) share one network topology. All per-poi
 vectorised over points: local element vectors/matrices are computed as dense arrays of shape
 ``(n_points, n_elements, ...)`` and summed into the global residual and the sparse Jacobian by
 precomputed sparse summation operators. Linear systems of all active points are solved together
-as one block-diagonal sparse matrix (one SuperLU factorisation per Newton iteration).
+as one block-diagonal sparse matrix (one SuperLU factorisation per Newton iteration, in a
+fill-reducing order computed once per topology).
 
 Conventions (see ``docs/theory.md``):
 
@@ -160,6 +161,32 @@ class NetworkTopology:
         diag[rows_ii[hit]] = hit
         self.diag_ii = diag
 
+    @property
+    def ii_order(self) -> dict:
+        """Fill-reducing symmetric order of the ii block (minimum degree on Aᵀ + A, from
+        SuperLU, computed once on the pattern) and the permuted block's CSR structure:
+        ``q`` (nf,) with position k holding free dof q[k]; ``map`` (nnz,) data positions of
+        the permuted block in the original data order; ``indices``, ``indptr``."""
+        if getattr(self, "_ii_order", None) is None:
+            b = self.blocks["ii"]
+            nf, nnz = self.nf, len(b["indices"])
+            A = sp.csr_matrix((np.arange(1, nnz + 1, dtype=float), b["indices"], b["indptr"]),
+                              shape=b["shape"])
+            if nf:
+                # structure only: a diagonally dominant matrix of this pattern
+                D = sp.csr_matrix((np.ones(nnz), b["indices"], b["indptr"]), shape=b["shape"])
+                D = D + sp.diags(np.asarray(abs(D).sum(axis=1)).ravel() + 1.0)
+                pc = _factorize(D.tocsc()).perm_c
+                q = np.empty_like(pc)
+                q[pc] = np.arange(nf)
+            else:
+                q = np.zeros(0, np.int64)
+            B = A[q][:, q].tocsr()
+            B.sort_indices()
+            self._ii_order = dict(q=q, map=(B.data - 1).astype(np.int64),
+                                  indices=B.indices.astype(np.int64), indptr=B.indptr.astype(np.int64))
+        return self._ii_order
+
     # --------------------------------------------------------------------- helpers
     def block_matrix(self, name: str, vals: np.ndarray) -> sp.csr_matrix:
         """Block ``name`` of one point as a CSR matrix from its data array (nnz,)."""
@@ -250,21 +277,7 @@ class NetworkMechanics:
             Kseg[..., :2, 2:] = -k
             Kseg[..., 2:, :2] = -k
         if need_dcap:
-            if capv is None:
-                dgc = np.zeros((n, topo.ndof))
-            else:
-                # f = f(λc) + f'(λc)(λ-λc) above the cap: ∂f/∂λc = f''(λc)(λ-λc)
-                h = 1e-6 * np.maximum(1.0, np.abs(capv))
-                _, d1 = self.law.force(capv + h, None)
-                _, d0 = self.law.force(capv - h, None)
-                f2 = (d1 - d0) / (2 * h)
-                dfc = np.where(lam > capv, f2 * (lam - capv), 0.0)
-                gc = dfc[..., None] * e
-                loc = np.concatenate([-gc, gc], axis=2).reshape(n, -1)
-                nt = topo.n_loc_vec - loc.shape[1]
-                loc = np.concatenate([loc, np.zeros((n, nt))], axis=1)
-                dgc = (topo.S_vec @ loc.T).T
-            out["dg_dcap"] = dgc
+            out["dg_dcap"] = self._dg_dcap(lam, e, capv)
         # angular pairs
         t = topo.triples
         if len(t) and self.angular is not None:
@@ -281,6 +294,31 @@ class NetworkMechanics:
         if need_K:
             out["K_loc"] = np.concatenate([Kseg.reshape(n, -1), Ktri.reshape(n, -1)], axis=1)
         return out
+
+    def dg_dcap(self, x: np.ndarray, cap) -> np.ndarray:
+        """∂g/∂cap (n, ndof) at positions ``x`` (n, N, 2) (zero where no segment is capped)."""
+        s = self.topo.seg
+        d = x[:, s[:, 1]] - x[:, s[:, 0]]
+        ell = np.sqrt(np.einsum("pmi,pmi->pm", d, d))
+        e = d / np.maximum(ell, 1e-300)[..., None]
+        return self._dg_dcap(ell / self.topo.L0, e, None if cap is None else np.asarray(cap, float)[:, None])
+
+    def _dg_dcap(self, lam, e, capv):
+        topo = self.topo
+        n = lam.shape[0]
+        if capv is None:
+            return np.zeros((n, topo.ndof))
+        # f = f(λc) + f'(λc)(λ-λc) above the cap: ∂f/∂λc = f''(λc)(λ-λc)
+        h = 1e-6 * np.maximum(1.0, np.abs(capv))
+        _, d1 = self.law.force(capv + h, None)
+        _, d0 = self.law.force(capv - h, None)
+        f2 = (d1 - d0) / (2 * h)
+        dfc = np.where(lam > capv, f2 * (lam - capv), 0.0)
+        gc = dfc[..., None] * e
+        loc = np.concatenate([-gc, gc], axis=2).reshape(n, -1)
+        nt = topo.n_loc_vec - loc.shape[1]
+        loc = np.concatenate([loc, np.zeros((n, nt))], axis=1)
+        return np.asarray((topo.S_vec @ loc.T).T)
 
     def _angular(self, x, need_K, theta_ref=None):
         topo = self.topo
@@ -411,11 +449,117 @@ class EquilibriumResult:
     seconds: float = 0.0
     theta: np.ndarray | None = None  # (n, n_triples) unwrapped angles at x
     mu: np.ndarray | None = None     # (n,) final Levenberg-Marquardt shift (relative)
+    g: np.ndarray | None = None      # (n, ndof) internal force at x
+    K_loc: np.ndarray | None = None  # (n, n_loc_mat) local stiffness values at x
+    factors: FactorCache | None = None
 
 
-def _factorize(A):
-    # COLAMD: 3-4x less fill and time than MMD_AT_PLUS_A on generated 500-fibril networks
-    return spla.splu(A, permc_spec="COLAMD")
+#: SuperLU's threshold for preferring the diagonal pivot (SymmetricMode): 0.01 keeps the
+#: symmetric order (and fill) on both rotation models; 0.1 adds 25 % fill on the chord model's
+#: matrices, 0.5 three times the fill (500 fibrils, measured)
+DIAG_PIVOT_THRESH = 0.01
+
+
+def _factorize(A, diag_pivot_thresh: float = DIAG_PIVOT_THRESH, order: str = "MMD_AT_PLUS_A"):
+    """SuperLU factorisation of a sparse matrix with a symmetric pattern.
+
+    The values are symmetric (energy model) or nearly so (chord): a symmetric fill-reducing
+    ordering (minimum degree on Aᵀ + A) with diagonal pivots preferred (``SymmetricMode``)
+    gives 40 % less fill and ~25 % less time than COLAMD with partial pivoting, and, when no
+    off-diagonal pivot was taken, the inertia from the signs of U's diagonal
+    (:func:`_negative_pivots`). ``order="NATURAL"`` for a matrix already in a fill-reducing
+    order (:class:`BlockLU`).
+    """
+    return spla.splu(A, permc_spec=order, diag_pivot_thresh=diag_pivot_thresh,
+                     options=dict(SymmetricMode=True))
+
+
+def _negative_pivots(lu, n_blocks: int, nf: int) -> np.ndarray:
+    """Negative eigenvalues of each diagonal block of a factorised symmetric block-diagonal
+    matrix (Sylvester's law of inertia: with symmetric pivoting, P A Pᵀ = L D Lᵀ with
+    D = diag(U)); −1 for a block in which an off-diagonal pivot was taken (inertia unknown).
+
+    Args:
+        lu: SuperLU object of the block-diagonal matrix (n_blocks blocks of size nf).
+    """
+    pc = lu.perm_c
+    orig = np.empty_like(pc)
+    orig[pc] = np.arange(len(pc))
+    neg = np.bincount(orig // nf, weights=lu.U.diagonal() < 0, minlength=n_blocks).astype(int)
+    unknown = np.unique(np.flatnonzero(lu.perm_r != pc) // nf)
+    neg[unknown] = -1
+    return neg
+
+
+class BlockLU:
+    """Factorisation of the block-diagonal K_ii of many points (one block per point).
+
+    All points share one pattern, so the fill-reducing order is computed once per topology
+    (:meth:`NetworkTopology.ii_order`) and the blocks are assembled already permuted; SuperLU
+    then factorises in that order (``NATURAL``) without ordering a matrix of n × nf unknowns
+    each time: 4.4 instead of 7.4 ms per 500-fibril point (measured, one core). The matrix
+    handed to SuperLU is the transpose (the CSR data of the permuted blocks read as CSC: no
+    conversion); ``solve`` uses ``trans="T"``.
+
+    Args:
+        topo: the topology.
+        vals: (n, nnz) ii-block values of the points (``topo.blocks["ii"]`` data order).
+
+    Raises:
+        RuntimeError: SuperLU found the matrix exactly singular.
+    """
+
+    def __init__(self, topo: "NetworkTopology", vals: np.ndarray):
+        o = topo.ii_order
+        n, nnz = vals.shape
+        nf = topo.nf
+        self.n, self.nf, self._q = n, nf, o["q"]
+        indptr = np.concatenate([(o["indptr"][None, :-1] + nnz * np.arange(n)[:, None]).ravel(), [n * nnz]])
+        indices = (o["indices"][None, :] + nf * np.arange(n)[:, None]).ravel()
+        At = sp.csc_matrix((vals[:, o["map"]].ravel(), indices, indptr), shape=(n * nf, n * nf))
+        self.lu = _factorize(At, order="NATURAL")
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """Solve K_ii x = rhs for every point: rhs (n, nf) or (n, nf, m), same shape out."""
+        shape = rhs.shape
+        r = rhs.reshape(self.n, self.nf, -1)[:, self._q]
+        x = np.asarray(self.lu.solve(np.ascontiguousarray(r.reshape(self.n * self.nf, -1)), trans="T"))
+        out = np.empty_like(r)
+        out[:, self._q] = x.reshape(r.shape)
+        return out.reshape(shape)
+
+    def negative_pivots(self) -> np.ndarray:
+        """(n,) negative eigenvalues of each block (symmetric blocks), −1 where unknown."""
+        return _negative_pivots(self.lu, self.n, self.nf)
+
+
+class FactorCache:
+    """The latest factorisation of each point's Jacobian block in one Newton solve.
+
+    A Newton iteration factorises the block-diagonal Jacobian of its active points; the last
+    one a point took part in is kept (older ones are dropped once no point refers to them) so
+    that :func:`condense` can reuse it for the tangent at the converged state (by iterative
+    refinement) instead of factorising again.
+    """
+
+    def __init__(self, n_points: int, nf: int):
+        self.nf = nf
+        self.entries: list = []                 # [lu or None, points (k,)]
+        self.owner = np.full(n_points, -1)      # entry index per point (−1: none)
+        self.pos = np.zeros(n_points, int)      # block position of the point in its entry
+
+    def add(self, lu, points: np.ndarray) -> None:
+        self.owner[points] = len(self.entries)
+        self.pos[points] = np.arange(len(points))
+        self.entries.append([lu, np.asarray(points).copy()])
+        live = set(np.unique(self.owner[self.owner >= 0]).tolist())
+        for i, e in enumerate(self.entries):
+            if i not in live:
+                e[0] = None
+
+    def forget(self, points: np.ndarray) -> None:
+        """Points whose state no longer comes from this solve (fall-backs) lose their hint."""
+        self.owner[points] = -1
 
 
 def _force_scale(mech, T):
@@ -498,6 +642,7 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     res = _residual_norm(mech, g, T)
     merit = _merit(mech, g, T)
     nfact = 0
+    factors = FactorCache(n, topo.nf)
     active = np.flatnonzero(np.isfinite(res))      # an invalid start cannot be repaired here
     if topo.nf == 0:
         conv[:] = True
@@ -512,12 +657,13 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         vals = (topo.blocks["ii"]["S"] @ Kl[active].T).T
         vals[:, topo.diag_ii] += (mu[active] * kscale)[:, None]
         try:
-            lu = _factorize(topo.block_diag(vals))
+            lu = BlockLU(topo, vals)
         except RuntimeError:               # exactly singular: regularise all active points
             mu[active] = np.maximum(mu[active] * 10, opts.mu0)
             continue
         nfact += 1
-        dx = -np.asarray(lu.solve(np.ascontiguousarray(g[active][:, fd]).ravel())).reshape(na, -1)
+        factors.add(lu, active)
+        dx = -lu.solve(g[active][:, fd])
         its[active] += 1
         bad = ~np.all(np.isfinite(dx), axis=1)
         dx[bad] = 0.0
@@ -555,20 +701,77 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         conv[active[floor]] = True
         keep = ~floor & (mu[active] < 1e12)       # an exploded shift means a hopeless point
         active = active[keep]
+    # g, K_loc, T and the angles are those of the final x of every point (the line search
+    # evaluates its trials with the stiffness and keeps what it accepts)
     x = xf.reshape(n, -1, 2)
-    ev = mech.evaluate(x, capa, need_K=False, theta_ref=thr)
     lb = getattr(mech.law, "barrier_stretch", 0.0)
-    barrier = np.sum(ev["lam"] < lb, axis=1) if lb else np.zeros(n, int)
-    res = _residual_norm(mech, ev["g"], ev["T"])
+    if lb:
+        d = x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]]
+        barrier = np.sum(np.sqrt(np.einsum("pmi,pmi->pm", d, d)) / topo.L0 < lb, axis=1)
+    else:
+        barrier = np.zeros(n, int)
+    res = _residual_norm(mech, g, T)
     conv &= np.isfinite(res)
     out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
-    out.theta = ev["theta"]
-    out.mu = mu
+    out.theta, out.mu, out.g, out.K_loc, out.factors = thr, mu, g, Kl, factors
     return out
 
 
+#: iterative refinement of a reused factorisation (condense): converged when every column's
+#: correction is below REFINE_TOL of that column's size, or when the corrections stop
+#: shrinking below REFINE_FLOOR (round-off of the ill-conditioned K_ii: a fresh direct solve is
+#: no more accurate; seen at 1e-11 to 3e-11 with the chord model at K = 0.01). Otherwise give
+#: up after REFINE_MAX corrections or when a correction shrinks by less than half, and
+#: factorise afresh. 1e-10 is two orders below what the macro Newton needs of its tangent (its
+#: relative tolerance is 1e-8) and far below the FD checks' 1e-5.
+REFINE_TOL = 1e-10
+REFINE_FLOOR = 1e-8
+REFINE_MAX = 8
+
+
+def _refined_solve(topo, lu, lu_points, targets, pos, vals, rhs):
+    """Solve ``K_ii(x*) X = rhs`` for points ``targets`` with the factorisation ``lu`` of a
+    nearby matrix (the last Newton iterate's), by iterative refinement against the exact
+    block values ``vals`` (k, nnz).
+
+    Returns (X (k, nf, m), converged (k,) bool).
+    """
+    nfd = topo.nf
+    k, _, m = rhs.shape
+    nb = len(lu_points)
+    A = topo.block_diag(vals, "ii", "csr")
+
+    def lu_solve(r):
+        full = np.zeros((nb, nfd, m))
+        full[pos] = r
+        return lu.solve(full)[pos]
+
+    X = lu_solve(rhs)
+    todo = np.arange(k)
+    ok = np.zeros(k, bool)
+    last = np.full(k, np.inf)
+    for _ in range(REFINE_MAX):
+        if len(todo) == 0:
+            break
+        r = rhs - np.asarray(A @ X.reshape(k * nfd, m)).reshape(k, nfd, m)
+        dX = lu_solve(r)
+        X[todo] += dX[todo]
+        size = np.max(np.abs(X[todo]), axis=1)                     # (t, m)
+        corr = np.max(np.abs(dX[todo]), axis=1)
+        rel = np.max(corr / np.maximum(size, 1e-300), axis=1)      # worst column
+        stalled = ~(rel <= 0.5 * last[todo])
+        good = (rel <= REFINE_TOL) | (stalled & (rel <= REFINE_FLOOR))
+        ok[todo[good]] = True
+        slow = ~good & stalled
+        last[todo] = rel
+        todo = todo[~good & ~slow]
+    ok &= np.all(np.isfinite(X), axis=(1, 2))
+    return X, ok
+
+
 def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
-             dcap: np.ndarray | None = None, mu: float = 0.0, theta_ref=None):
+             dcap: np.ndarray | None = None, mu: float = 0.0, theta_ref=None,
+             eq: EquilibriumResult | None = None, inertia: bool = False):
     """Sensitivities of free-node positions and boundary forces to the boundary drive.
 
     The boundary positions move as ``dx_b = M dθ`` (M: (2 n_b, n_modes), the same for all
@@ -577,67 +780,98 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
         dx_i/dθ = −K_ii⁻¹ (K_ib M + ∂g_i/∂cap ⊗ dcap/dθ)
         df_b/dθ =  K_bb M + K_bi dx_i/dθ + ∂g_b/∂cap ⊗ dcap/dθ
 
-    using one factorisation of the block-diagonal K_ii of all points and ``n_modes`` solves.
+    With ``eq`` (the :func:`solve_equilibrium` result that produced ``x``) its forces and
+    stiffness at ``x`` are used, and each point's last Newton factorisation (at the iterate
+    before ``x``) is reused by iterative refinement against the exact ``K_ii(x)``: the tangent
+    is exact to the refinement tolerance without a new factorisation. Points without a usable
+    factorisation (converged without a Newton step, fall-backs, refinement not contracting)
+    are factorised afresh, all together as one block-diagonal matrix.
 
     Args:
         x: (n, N, 2) converged positions.
         M: (2 n_b, n_modes) boundary drive modes (boundary dof order of ``topo.bdofs``).
         cap: (n,) caps or None; dcap: (n, n_modes) derivative of the cap w.r.t. the modes.
         mu: relative regularisation of K_ii (for floppy networks).
+        eq: the equilibrium result at ``x`` (optional, saves an evaluation and factorisations).
+        inertia: also count the negative eigenvalues of each K_ii (symmetric models only).
 
     Returns:
         (dxi, dfb, g, ok): (n, nf, n_modes), (n, 2 n_b, n_modes), the internal force
-        (n, ndof) and (n,) False where the condensation failed (singular or invalid state).
+        (n, ndof) and (n,) False where the condensation failed (singular or invalid state);
+        with ``inertia``, a fifth array (n,) int: negative eigenvalues of K_ii (of the
+        factorised matrix: the last Newton iterate's where reused), −1 where unknown.
     """
     topo = mech.topo
     n = x.shape[0]
     m = M.shape[1]
     need_dcap = cap is not None and dcap is not None
-    ev = mech.evaluate(x, cap, need_K=True, need_dcap=need_dcap, theta_ref=theta_ref)
-    K = ev["K_loc"]
+    if eq is not None and eq.K_loc is not None and eq.g is not None:
+        g, K = eq.g, eq.K_loc
+        dgc = mech.dg_dcap(x, cap) if need_dcap else None
+        factors = eq.factors
+    else:
+        ev = mech.evaluate(x, cap, need_K=True, need_dcap=need_dcap, theta_ref=theta_ref)
+        g, K, dgc = ev["g"], ev["K_loc"], ev.get("dg_dcap")
+        factors = None
     V = {k: (topo.blocks[k]["S"] @ K.T).T for k in topo.blocks}
-    b = topo.blocks
     nfd, nbd = topo.nf, len(topo.bdofs)
     # K_ib M and K_bb M for all points at once (block-diagonal sparse times stacked M)
     Ms = np.tile(M, (n, 1))
     rhs = np.asarray(topo.block_diag(V["ib"], "ib", "csr") @ Ms).reshape(n, nfd, m)
     KbbM = np.asarray(topo.block_diag(V["bb"], "bb", "csr") @ Ms).reshape(n, nbd, m)
     if need_dcap:
-        dgc = ev["dg_dcap"]
         rhs += dgc[:, topo.fdofs, None] * dcap[:, None, :]
-    ok = np.all(np.isfinite(ev["g"]), axis=1)
+    ok = np.all(np.isfinite(g), axis=1) & np.all(np.isfinite(K), axis=1)
+    neg = np.full(n, -1)
     if nfd:
         vals = V["ii"].copy()
         kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
         if mu:
             vals[:, topo.diag_ii] += mu * kscale
-        vals[~ok] = 0.0
-        vals[np.ix_(np.flatnonzero(~ok), topo.diag_ii)] = 1.0   # keep the block factorisable
-        rhs[~ok] = 0.0
-        try:
-            lu = _factorize(topo.block_diag(vals))
-            sol = np.asarray(lu.solve(np.ascontiguousarray(rhs.reshape(n * nfd, m)))).reshape(n, nfd, m)
-        except RuntimeError:
-            # singular somewhere: point by point, with a tiny shift for floppy networks; a point
-            # that still fails gets NaN sensitivities and is reported by the caller
-            sol = np.full((n, nfd, m), np.nan)
-            for p in np.flatnonzero(ok):   # failure path only, not the hot path
-                A = topo.block_matrix("ii", vals[p]).tocsc()
-                for shift in (0.0, 1e-10, 1e-7):
-                    try:
-                        lu = _factorize(A + shift * kscale * sp.identity(nfd, format="csc"))
-                        sol[p] = lu.solve(np.ascontiguousarray(rhs[p]))
-                        break
-                    except RuntimeError:
-                        continue
+        sol = np.full((n, nfd, m), np.nan)
+        done = np.zeros(n, bool)
+        if factors is not None and not mu:
+            for j, (lu, pts) in enumerate(factors.entries):
+                tgt = np.flatnonzero((factors.owner == j) & ok)
+                if lu is None or len(tgt) == 0:
+                    continue
+                X, good = _refined_solve(topo, lu, pts, tgt, factors.pos[tgt], vals[tgt], rhs[tgt])
+                sol[tgt[good]] = X[good]
+                done[tgt[good]] = True
+                if inertia:
+                    neg[tgt] = lu.negative_pivots()[factors.pos[tgt]]
+        rest = np.flatnonzero(ok & ~done)
+        if len(rest):
+            try:
+                lu = BlockLU(topo, vals[rest])
+                sol[rest] = lu.solve(rhs[rest])
+                if inertia:
+                    neg[rest] = lu.negative_pivots()
+            except RuntimeError:
+                # singular somewhere: point by point, with a tiny shift for floppy networks; a
+                # point that still fails gets NaN sensitivities and is reported by the caller
+                for p in rest:   # failure path only, not the hot path
+                    A = topo.block_matrix("ii", vals[p]).tocsc()
+                    for shift in (0.0, 1e-10, 1e-7):
+                        try:
+                            lu = _factorize(A + shift * kscale * sp.identity(nfd, format="csc"))
+                            sol[p] = lu.solve(np.ascontiguousarray(rhs[p]))
+                            if inertia and shift == 0.0:
+                                neg[p] = _negative_pivots(lu, 1, nfd)[0]
+                            break
+                        except RuntimeError:
+                            continue
         dxi = -sol
     else:
         dxi = np.zeros((n, 0, m))
+        neg[:] = 0
     ok &= np.all(np.isfinite(dxi), axis=(1, 2))
     dxi[~ok] = 0.0
     dfb = KbbM
     if nfd:
         dfb += np.asarray(topo.block_diag(V["bi"], "bi", "csr") @ dxi.reshape(n * nfd, m)).reshape(n, nbd, m)
     if need_dcap:
-        dfb += ev["dg_dcap"][:, topo.bdofs, None] * dcap[:, None, :]
-    return dxi, dfb, ev["g"], ok
+        dfb += dgc[:, topo.bdofs, None] * dcap[:, None, :]
+    if inertia:
+        return dxi, dfb, g, ok, neg
+    return dxi, dfb, g, ok

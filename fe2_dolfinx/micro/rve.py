@@ -277,17 +277,22 @@ class NetworkRVE:
                                self.newton, theta_ref=angles)
         eq.substeps = np.ones(n, int)
 
-        def merge(sel, sub):
-            for k in ("x", "converged", "residual", "barrier", "theta"):
-                getattr(eq, k)[sel] = getattr(sub, k)
+        def merge(sel, sub, subsel=slice(None)):
+            for k in ("x", "converged", "residual", "barrier", "theta", "g", "K_loc"):
+                getattr(eq, k)[sel] = getattr(sub, k)[subsel]
+            eq.factors.forget(sel)          # their factorisations belong to the other solve
+
+        def count(sel, sub):
             eq.iterations[sel] += sub.iterations
             eq.factorizations += sub.factorizations
 
         bad = np.flatnonzero(~eq.converged)
         if len(bad) and np.any(state["has_Y"][bad]):
             x2 = self._initial_guess(F, H, theta, state, bad, predictor=False)
-            merge(bad, solve_equilibrium(self.mech, x2, None if cap is None else cap[bad],
-                                         self.newton, theta_ref=angles[bad]))
+            sub = solve_equilibrium(self.mech, x2, None if cap is None else cap[bad],
+                                    self.newton, theta_ref=angles[bad])
+            merge(bad, sub)
+            count(bad, sub)
         k = 2
         while k <= self.max_substeps:
             bad = np.flatnonzero(~eq.converged)
@@ -304,8 +309,7 @@ class NetworkRVE:
                 xj = self._initial_guess(Fj, Hj, thj, sub_state, np.arange(len(bad)), predictor=False)
                 ej = solve_equilibrium(self.mech, xj, capj, self.newton,
                                        theta_ref=sub_state["angles"].astype(float))
-                eq.iterations[bad] += ej.iterations
-                eq.factorizations += ej.factorizations
+                count(bad, ej)
                 ok &= ej.converged
                 arr = dict(sub_state.arrays)
                 arr["x"] = np.where(ej.converged[:, None], ej.x[:, topo.fnodes].reshape(len(bad), -1),
@@ -316,9 +320,7 @@ class NetworkRVE:
             good = bad[ok]
             if len(good):
                 # ej is the final substep (j = k), at the target drive
-                sel = ok
-                for key in ("x", "converged", "residual", "barrier", "theta"):
-                    getattr(eq, key)[good] = getattr(ej, key)[sel]
+                merge(good, ej, ok)
             eq.substeps[bad] = k
             k *= 2
         return eq
@@ -383,15 +385,22 @@ class NetworkRVE:
                 dcap = np.zeros((n, M.shape[1]))
                 dcap[:, :4] = dcap_dF.reshape(n, 4)
         if want.tangent:
-            dxi, dfb, g, cond_ok = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta)
+            symmetric = self.rotation != "chord"
+            out = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta, eq=eq,
+                           inertia=symmetric)
+            dxi, dfb, g, cond_ok = out[:4]
             eq.converged &= cond_ok
+            # stability (energy-based models): K_ii positive definite. The chord force is not
+            # conservative: no energy minimum to test, so no claim is made (None).
+            stable = (out[4] == 0) if symmetric else None
         else:
-            g = self.mech.evaluate(x, cap, need_K=False, theta_ref=eq.theta)["g"]
-            dxi = dfb = None
+            g = eq.g
+            dxi = dfb = stable = None
         fb = g[:, topo.bdofs].reshape(n, -1, 2)                     # (n, nb, 2)
         P = np.einsum("pbi,bJ->piJ", fb, self.Y_b) / l
         resp = MicroResponse(P=P, state=None, converged=eq.converged, iterations=eq.iterations,
                              residual=eq.residual)
+        resp.stable = stable
         m = None if M is None else M.shape[1]
         if want.tangent:
             dfb4 = dfb.reshape(n, -1, 2, m)

@@ -110,10 +110,16 @@ def test_batch_size_does_not_change_results():
     ra = a.evaluate(Kinematics(F, H), a.initial_state(n), Want(True, True, True))
     rb = b.evaluate(Kinematics(F, H), b.initial_state(n), Want(True, True, True))
     assert rb.info["batches"] == 3 and rb.state.n == n
+    # A point that fails (here one of the 7, under this strong random H) ends wherever its
+    # Newton path stalled, which depends on round-off (the ordering): only converged points
+    # have an answer to compare, and the verdicts must agree.
+    assert np.array_equal(ra.converged, rb.converged)
+    c = ra.converged
+    assert c.sum() >= n - 1
     for k in ("P", "dPdF", "Q", "dQdF", "dPdH", "dQdH"):
-        x, y = getattr(ra, k), getattr(rb, k)
+        x, y = getattr(ra, k)[c], getattr(rb, k)[c]
         assert np.allclose(x, y, rtol=1e-7, atol=1e-7 * np.abs(x).max()), k
-    assert np.allclose(ra.extras["gamma"], rb.extras["gamma"], rtol=1e-7)
+    assert np.allclose(ra.extras["gamma"][c], rb.extras["gamma"][c], rtol=1e-7)
 
 
 def test_zero_points():

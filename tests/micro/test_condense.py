@@ -1,0 +1,117 @@
+"""Condensed tangents from a reused Newton factorisation, and the stability (inertia) report."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import fe2_dolfinx.micro.equilibrium as eqm
+from fe2_dolfinx.micro.equilibrium import (BlockLU, _factorize, _negative_pivots, condense,
+                                           solve_equilibrium)
+from fe2_dolfinx.micro.laws import AngularSpring
+from fe2_dolfinx.micro.protocol import Kinematics, Want
+from fe2_dolfinx.micro.rve import NetworkRVE, drive_modes
+
+from _networks import chain, generated
+
+
+def test_negative_pivots_count_each_blocks_negative_eigenvalues():
+    """Sylvester's law of inertia on a block-diagonal matrix with known inertia per block."""
+    rng = np.random.default_rng(0)
+    n, negs = 25, [0, 3, 0, 1, 7]
+    blocks = []
+    for k in negs:
+        Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        w = rng.uniform(0.5, 2.0, n)
+        w[:k] *= -1
+        B = Q @ np.diag(w) @ Q.T
+        blocks.append(sp.csc_matrix(np.where(np.abs(B) > 0.05, B, 0.0) + 0 * B))
+    A = sp.block_diag(blocks).tocsc()
+    expect = [int(np.sum(np.linalg.eigvalsh(b.toarray()) < 0)) for b in blocks]
+    got = _negative_pivots(_factorize(A), len(blocks), n)
+    known = got >= 0
+    assert known.sum() >= 3                        # symmetric pivoting for most blocks
+    assert np.array_equal(got[known], np.array(expect)[known])
+
+
+def _warm_solve(rotation, n=6, seed=4):
+    net = generated(80, seed=seed)
+    rve = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, cap="macro")
+    F0 = np.diag([1.03, 0.99])
+    r0 = rve.evaluate(Kinematics(F0[None]), rve.initial_state(1), Want(tangent=True))
+    assert r0.converged.all()
+    state = r0.state.take(np.zeros(n, int))
+    rng = np.random.default_rng(seed)
+    F = F0 + rng.uniform(-2e-3, 2e-3, (n, 2, 2))
+    theta = np.zeros((n, 12))
+    theta[:, :4] = (F - np.eye(2)).reshape(n, 4)
+    cap, dcap_dF = rve._caps(F)
+    x0 = rve._initial_guess(F, None, theta, state, np.arange(n))
+    eq = solve_equilibrium(rve.mech, x0, cap, rve.newton, theta_ref=state["angles"].astype(float))
+    assert eq.converged.all() and eq.iterations.min() >= 1
+    M = drive_modes(rve.Y_b, rve.averaging_length, False)
+    dcap = np.zeros((n, 4))
+    dcap[:] = dcap_dF.reshape(n, 4)
+    return rve, eq, M, cap, dcap
+
+
+@pytest.mark.parametrize("rotation", ["chord", "energy"])
+def test_reused_factorisation_gives_the_fresh_tangent(rotation, monkeypatch):
+    """condense(eq=...) refines the last Newton iterate's factorisation against the exact
+    K_ii(x*): no new factorisation, and the same sensitivities as a fresh factorisation at x*
+    to the refinement tolerance (1e-10 per column) times the conditioning (seen: ≤ 1e-10)."""
+    rve, eq, M, cap, dcap = _warm_solve(rotation)
+    fresh = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta)
+    calls = []
+    real = eqm._factorize
+    monkeypatch.setattr(eqm, "_factorize", lambda A, *a, **k: calls.append(A.shape) or real(A, *a, **k))
+    reused = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta, eq=eq)
+    assert calls == []
+    assert fresh[3].all() and reused[3].all()
+    for a, b in zip(fresh[:2], reused[:2]):
+        assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+    assert np.array_equal(fresh[2], reused[2])      # the same internal forces
+
+
+def test_refinement_falls_back_to_a_fresh_factorisation(monkeypatch):
+    """A factorisation far from K_ii(x*) does not contract: condense must factorise afresh."""
+    rve, eq, M, cap, dcap = _warm_solve("energy")
+    fresh = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta)
+    # replace the cached factorisation by that of a badly wrong matrix (K_ii scaled by 1/10)
+    topo = rve.topo
+    vals = (topo.blocks["ii"]["S"] @ eq.K_loc.T).T
+    for j, (lu, pts) in enumerate(eq.factors.entries):
+        if lu is not None:
+            eq.factors.entries[j][0] = BlockLU(topo, 0.1 * vals[pts])
+    calls = []
+    real = eqm._factorize
+    monkeypatch.setattr(eqm, "_factorize", lambda A, *a, **k: calls.append(A.shape) or real(A, *a, **k))
+    reused = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta, eq=eq)
+    assert len(calls) == 1
+    for a, b in zip(fresh[:2], reused[:2]):
+        assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+
+
+def test_stability_of_a_compressed_straight_fibril():
+    """Two segments in a line, the middle node free. Compressed (λ = 0.97: T = -6.5 with the
+    default law) the straight state is an equilibrium by symmetry; its lateral stiffness is
+    2T/ℓ = -26.8 (ℓ = 0.485) plus the angular spring's K (2/ℓ)² = 17 K: unstable with K = 0
+    and K = 1, stable with K = 10. In tension it is stable with K = 0. The chord model makes
+    no stability claim (not conservative)."""
+    F = np.array([np.diag([0.97, 1.0]), np.diag([1.05, 1.0])])
+    out = {}
+    for K in (0.0, 1.0, 10.0):
+        m = NetworkRVE(chain(2), angular=AngularSpring(K=K), rotation="energy", cap=None)
+        r = m.evaluate(Kinematics(F), m.initial_state(2), Want(tangent=True))
+        assert r.converged.all()
+        out[K] = r.stable
+    assert out[0.0].tolist() == [False, True]
+    assert out[1.0].tolist() == [False, True]
+    assert out[10.0].tolist() == [True, True]
+    m = NetworkRVE(chain(2), angular=AngularSpring(K=1.0), rotation="chord", cap=None)
+    assert m.evaluate(Kinematics(F), m.initial_state(2), Want(tangent=True)).stable is None
+
+
+def test_stable_reported_on_a_generated_network_in_tension():
+    net = generated(60, seed=2)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy")
+    r = m.evaluate(Kinematics(np.diag([1.05, 1.0])[None]), m.initial_state(1), Want(tangent=True))
+    assert r.converged.all() and r.stable.all()
