@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from .equilibrium import (NetworkMechanics, NetworkTopology, NewtonOptions, condense,
-                          solve_equilibrium)
+from .equilibrium import (TWO_PI, NetworkMechanics, NetworkTopology, NewtonOptions,
+                          _angle_ccw, condense, solve_equilibrium)
 from .laws import AngularSpring, ExponentialLaw
 from .network import Network
 from .protocol import ArrayState, Kinematics, MicroResponse, Want
@@ -107,9 +107,11 @@ class NetworkRVE:
         averaging_length: l, the side of the material averaging area in macro length units.
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
-        store_sensitivities: keep dx_free/dθ in the state for the first-order predictor, in
-            float16 (``Y_DTYPE``): it only seeds Newton, so 3 significant digits are plenty, and
-            it halves the persistent state (500 fibrils: 69 kB per point instead of 112 kB).
+        store_sensitivities: keep dx_free/dF (the four F modes) in the state for the
+            first-order predictor, in float16 (``Y_DTYPE``): it only seeds Newton, so 3
+            significant digits are plenty (float64 sensitivities give the same predictor
+            residual, measured). A change of H moves the free nodes affinely in the predictor
+            (its drive is ~l/h of F's; the eight H modes would triple the state).
         batch_size: points evaluated together (bounds memory; see :meth:`evaluate`).
         max_substeps: largest number of continuation substeps tried for a point that fails
             (2, 4, ... up to this; 1 disables).
@@ -154,12 +156,38 @@ class NetworkRVE:
     def initial_state(self, n_points: int) -> ArrayState:
         nf = self.topo.nf
         x0 = np.broadcast_to(self.network.nodes[self.topo.fnodes].ravel(), (n_points, nf)).copy()
+        deg = self.topo.degenerate
         arrays = dict(x=x0, theta=np.zeros((n_points, 12)), has_Y=np.zeros(n_points, bool),
-                      angles=np.broadcast_to(self.topo.theta0.astype(np.float32),
-                                             (n_points, len(self.topo.theta0))).copy())
+                      angles_degenerate=np.broadcast_to(self.topo.theta0[deg],
+                                                        (n_points, int(deg.sum()))).copy())
         if self.store_sensitivities:
-            arrays["Y"] = np.zeros((n_points, nf, 12), Y_DTYPE)
+            arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)
         return ArrayState(n_points, arrays)
+
+    def state_angles(self, state) -> np.ndarray:
+        """Unwrapped angles (n, n_triples) of the angular pairs in the state's configuration.
+
+        Not stored: every accepted configuration has each (non-overlapping) pair's angle in
+        (0, 2π) (a segment passing its neighbour is rejected), which is the principal value
+        of the positions; only the few overlapping pairs (``topo.degenerate``), exempt from
+        that check, keep their unwrapped angle in the state.
+        """
+        topo = self.topo
+        n = state.n
+        th = state["theta"]
+        F = np.eye(2) + th[:, :4].reshape(n, 2, 2)
+        H = th[:, 4:].reshape(n, 2, 2, 2) if np.any(th[:, 4:]) else None
+        x = np.empty((n, topo.n_nodes, 2))
+        x[:] = self.network.nodes
+        x[:, topo.bnodes] = self._positions(F, H, self.Y_b)
+        x[:, topo.fnodes] = state["x"].reshape(n, -1, 2)
+        t = topo.triples
+        ang = _angle_ccw(x[:, t[:, 1]] - x[:, t[:, 0]], x[:, t[:, 2]] - x[:, t[:, 0]])
+        deg = topo.degenerate
+        if np.any(deg):
+            ref = state["angles_degenerate"]
+            ang[:, deg] = ref + np.mod(ang[:, deg] - ref + np.pi, TWO_PI) - np.pi
+        return ang
 
     def _positions(self, F, H, Yp):
         """Affine-plus-bilinear map of reference points Yp (k, 2) for all points: (n, k, 2)."""
@@ -251,7 +279,11 @@ class NetworkRVE:
         has_Y = state["has_Y"][idx]
         if self.store_sensitivities and np.any(has_Y):
             dth = theta[idx][has_Y] - state["theta"][idx][has_Y]
-            dx = np.einsum("pfm,pm->pf", state["Y"][idx][has_Y].astype(float), dth)
+            dx = np.einsum("pfm,pm->pf", state["Y"][idx][has_Y].astype(float), dth[:, :4])
+            if H is not None:           # H modes: affine (see store_sensitivities)
+                dH = dth[:, 4:].reshape(-1, 2, 2, 2)
+                dx += 0.5 * self.averaging_length * np.einsum(
+                    "pijk,bj,bk->pbi", dH, self.Y_f, self.Y_f).reshape(len(dx), -1)
             dx[~np.isfinite(dx)] = 0.0
             Fo = np.eye(2) + state["theta"][idx][has_Y, :4].reshape(-1, 2, 2)
             move = np.max(np.abs(np.einsum("pij,bj->pbi", Fi[has_Y] - Fo, self.Y_b)), axis=(1, 2))
@@ -272,7 +304,7 @@ class NetworkRVE:
         n = F.shape[0]
         topo = self.topo
         idx = np.arange(n)
-        angles = state["angles"].astype(float)
+        angles = self.state_angles(state)
         eq = solve_equilibrium(self.mech, self._initial_guess(F, H, theta, state, idx), cap,
                                self.newton, theta_ref=angles)
         eq.substeps = np.ones(n, int)
@@ -308,14 +340,16 @@ class NetworkRVE:
                 capj = self._caps(Fj)[0]
                 xj = self._initial_guess(Fj, Hj, thj, sub_state, np.arange(len(bad)), predictor=False)
                 ej = solve_equilibrium(self.mech, xj, capj, self.newton,
-                                       theta_ref=sub_state["angles"].astype(float))
+                                       theta_ref=self.state_angles(sub_state))
                 count(bad, ej)
                 ok &= ej.converged
                 arr = dict(sub_state.arrays)
                 arr["x"] = np.where(ej.converged[:, None], ej.x[:, topo.fnodes].reshape(len(bad), -1),
                                     arr["x"])
                 arr["theta"] = np.where(ej.converged[:, None], thj, arr["theta"])
-                arr["angles"] = np.where(ej.converged[:, None], ej.theta.astype(np.float32), arr["angles"])
+                deg = topo.degenerate
+                arr["angles_degenerate"] = np.where(ej.converged[:, None], ej.theta[:, deg],
+                                                    arr["angles_degenerate"])
                 sub_state = ArrayState(len(bad), arr)
             good = bad[ok]
             if len(good):
@@ -437,15 +471,15 @@ class NetworkRVE:
             resp.extras = ob
         # trial state
         arrays = dict(x=x[:, topo.fnodes].reshape(n, -1), theta=theta,
-                      has_Y=state["has_Y"].copy(), angles=eq.theta.astype(np.float32))
+                      has_Y=state["has_Y"].copy(),
+                      angles_degenerate=eq.theta[:, topo.degenerate].copy())
         if self.store_sensitivities:
             Ynew = state["Y"].copy()
             if dxi is not None:
                 # a (nearly) singular network gives useless sensitivities: keep them only where
                 # finite and representable, else fall back to the affine guess next time
-                usable = np.all(np.abs(dxi) < Y_MAX, axis=(1, 2))
-                Ynew[usable, :, :m] = dxi[usable].astype(Y_DTYPE)
-                Ynew[usable, :, m:] = 0
+                usable = np.all(np.abs(dxi[..., :4]) < Y_MAX, axis=(1, 2))
+                Ynew[usable] = dxi[usable][..., :4].astype(Y_DTYPE)
                 arrays["has_Y"] = usable.copy()
             arrays["Y"] = Ynew
         resp.state = ArrayState(n, arrays)

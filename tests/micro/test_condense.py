@@ -45,7 +45,7 @@ def _warm_solve(rotation, n=6, seed=4):
     theta[:, :4] = (F - np.eye(2)).reshape(n, 4)
     cap, dcap_dF = rve._caps(F)
     x0 = rve._initial_guess(F, None, theta, state, np.arange(n))
-    eq = solve_equilibrium(rve.mech, x0, cap, rve.newton, theta_ref=state["angles"].astype(float))
+    eq = solve_equilibrium(rve.mech, x0, cap, rve.newton, theta_ref=rve.state_angles(state))
     assert eq.converged.all() and eq.iterations.min() >= 1
     M = drive_modes(rve.Y_b, rve.averaging_length, False)
     dcap = np.zeros((n, 4))
