@@ -24,7 +24,8 @@ For each size (number of nucleated fibrils; isotropic, seed 0, cleaned with merg
   for ``--scipy-sizes`` (dense FD Jacobians grow as n³), each with a time limit.
 
 The model is the paper's: exponential law α = 40, β = 6, cap at macro stretch + 0.05, chord
-rotation model with K = ``--K`` (0.01 default: the hard, nearly floppy case). Prints a table and
+rotation model (``--rotation chord``, the default; ``energy`` the conservative alternative) with
+K = ``--K`` (0.01 default: the hard, nearly floppy case). Prints a table and
 writes ``benchmarks/results/bench_rve-<date>.json`` with the machine information. BLAS threads
 are set to 1 before numpy is imported (one-core figures). Times are **CPU seconds of this
 process** (``time.process_time``), which for a one-thread run is the one-core time even on a
@@ -138,7 +139,7 @@ def bench_size(nf, args):
     row["clean_median_s"] = statistics.median(c for _, c in tg)
     net = net0
     rve = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0),
-                     angular=AngularSpring(K=args.K), rotation="chord", cap="macro")
+                     angular=AngularSpring(K=args.K), rotation=args.rotation, cap="macro")
     row.update(n_nodes=net.n_nodes, n_segments=net.n_segments, n_free_dofs=int(rve.topo.nf),
                n_angular_pairs=int(len(rve.topo.triples)))
     # cold solve, stress only
@@ -177,7 +178,7 @@ def bench_size(nf, args):
         for K in dict.fromkeys([args.K] + list(args.scipy_K)):
             rk = rve if K == args.K else NetworkRVE(
                 net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=K),
-                rotation="chord", cap="macro")
+                rotation=args.rotation, cap="macro")
             c0 = time.process_time()
             re = rk.evaluate(Kinematics(F0[None]), rk.initial_state(1), Want(tangent=False))
             engine = {"method": "engine (damped Newton, sparse LU)", "K": K,
@@ -205,6 +206,8 @@ def main(argv=None) -> int:
                     help="fibril counts (default 130 270 500; the paper's range is 130-1130)")
     ap.add_argument("--points", type=int, default=100, help="Gauss points in the warm batch")
     ap.add_argument("--K", type=float, default=0.01, help="rotational stiffness (default 0.01)")
+    ap.add_argument("--rotation", choices=("chord", "energy"), default="chord",
+                    help="rotation model (default chord, the paper's eq. 16)")
     ap.add_argument("--scipy-sizes", type=int, nargs="*", default=[130, 270],
                     help="sizes that also get the scipy.optimize comparison (default 130 270)")
     ap.add_argument("--scipy-K", type=float, nargs="*", default=[10.0],
@@ -257,7 +260,7 @@ def main(argv=None) -> int:
               "command": " ".join([Path(sys.argv[0]).name] + list(sys.argv[1:] if argv is None else argv)),
               "machine": machine_info(),
               "model": {"law": "exponential alpha=40 beta=6", "cap": "macro + 0.05",
-                        "rotation": "chord", "K": args.K, "F0": F0.tolist(),
+                        "rotation": args.rotation, "K": args.K, "F0": F0.tolist(),
                         "warm_perturbation": "uniform |dF_ij| <= 1e-3", "network": "isotropic, seed 0, merge_tol 1e-3"},
               "targets": TARGETS, "verdict": verdict, "results": rows,
               "seconds": time.perf_counter() - t_all, "cpu_seconds": time.process_time() - c_all,

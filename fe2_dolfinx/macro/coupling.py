@@ -73,6 +73,7 @@ class MicroStats:
     iterations: int = 0
     max_iterations: int = 0
     failures: int = 0
+    unstable: int = 0               # committed points whose equilibrium is not stable (set at commit)
 
     def add(self, resp: MicroResponse) -> None:
         """Count one response's points, iterations and failures (sweeps counted separately)."""
@@ -252,9 +253,13 @@ class Coupler:
     def commit(self) -> None:
         """Make the memo's trial states the committed states (after SNES converged at ``u``)."""
         self.evaluate(tangent=False)       # memo hit when u is the last evaluated iterate
+        unstable = 0
         for r, resp in zip(self.regions, self._memo.responses):
             r.committed = resp.state
             r.start = resp.state
+            if resp.stable is not None:    # models that judge stability (energy-based)
+                unstable += int(np.count_nonzero(resp.converged & ~np.asarray(resp.stable, bool)))
+        self.stats.unstable = unstable
 
     def rollback(self) -> None:
         """Discard trial states and the memo; warm starts return to the committed states."""

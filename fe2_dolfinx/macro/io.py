@@ -124,7 +124,8 @@ class RunWriter:
             head = ["step", "load"]
             for g in self._grips:
                 head += [f"{g}_ux", f"{g}_uy", f"{g}_Rx", f"{g}_Ry"]
-            head += ["snes_iterations", "micro_iterations", "micro_failures", "cutbacks", "q_ratio"]
+            head += ["snes_iterations", "micro_iterations", "micro_failures", "micro_unstable",
+                     "cutbacks", "q_ratio"]
             self._csv_writer.writerow(head)
             self._csv.flush()
 
@@ -143,8 +144,8 @@ class RunWriter:
             row = [rec.step, rec.load]
             for g in self._grips:
                 row += list(rec.grip_displacement[g]) + list(rec.reactions[g])
-            row += [rec.snes_iterations, rec.micro_iterations, rec.micro_failures, rec.cutbacks,
-                    "" if qr is None else qr]
+            row += [rec.snes_iterations, rec.micro_iterations, rec.micro_failures,
+                    rec.micro_unstable, rec.cutbacks, "" if qr is None else qr]
             self._csv_writer.writerow(row)
             self._csv.flush()
         self._write_json()

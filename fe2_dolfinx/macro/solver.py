@@ -97,6 +97,8 @@ class StepRecord:
             all attempts of the step.
         micro_max_iterations: max over points.
         micro_failures: failed point evaluations (all ranks, all attempts).
+        micro_unstable: committed points whose equilibrium the model reports unstable (a
+            negative eigenvalue of the network stiffness; energy-based models only).
         reactions: grip name -> [Rx, Ry] (force unit).
         grip_displacement: grip name -> [ux, uy] (NaN for free components).
         timings: stage -> list of per-rank seconds spent in this step.
@@ -119,6 +121,7 @@ class StepRecord:
     grip_displacement: dict
     timings: dict
     wall: float
+    micro_unstable: int = 0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -310,8 +313,8 @@ class MacroSolver:
     # ------------------------------------------------------------------ records
     def _record(self, lam, dlam, its, reason, cut, reactions, wall, timings) -> StepRecord:
         st = self.problem.stats
-        loc = np.array([st.evaluations, st.point_evaluations, st.iterations, st.failures],
-                       dtype=np.int64)
+        loc = np.array([st.evaluations, st.point_evaluations, st.iterations, st.failures,
+                        st.unstable], dtype=np.int64)
         with self.problem.timings("communication"):
             tot = self.comm.allreduce(loc)
             mx = self.comm.allreduce(st.max_iterations, op=_max_op())
@@ -326,7 +329,8 @@ class MacroSolver:
             micro_iterations=int(tot[2]), micro_max_iterations=int(mx),
             micro_failures=int(tot[3]), reactions=reactions,
             grip_displacement=self.problem.grip_displacements(),
-            timings={k: [t[k] for t in per_rank] for k in timings}, wall=float(wall))
+            timings={k: [t[k] for t in per_rank] for k in timings}, wall=float(wall),
+            micro_unstable=int(tot[4]))
 
     def _log(self, rec: StepRecord) -> None:
         if self.comm.rank != 0:
@@ -334,9 +338,9 @@ class MacroSolver:
         res = rec.residual_history[-1] if rec.residual_history else float("nan")
         forces = ", ".join(f"{k}=({v[0]:.6g}, {v[1]:.6g})" for k, v in rec.reactions.items())
         log.info("step %d  lam %.6g  SNES its %d  |R| %.3e  micro its %d (max %d) fails %d  "
-                 "cut-backs %d  %s", rec.step, rec.load, rec.snes_iterations, res,
+                 "unstable %d  cut-backs %d  %s", rec.step, rec.load, rec.snes_iterations, res,
                  rec.micro_iterations, rec.micro_max_iterations, rec.micro_failures,
-                 rec.cutbacks, forces)
+                 rec.micro_unstable, rec.cutbacks, forces)
 
 
 def _max_op():

@@ -96,6 +96,7 @@ def run_summary(run_dir) -> dict:
         "micro_iterations": int(sum(s["micro_iterations"] for s in steps)),
         "micro_max_iterations": int(max((s["micro_max_iterations"] for s in steps), default=0)),
         "micro_failures": int(sum(s["micro_failures"] for s in steps)),
+        "micro_unstable_max": int(max((s.get("micro_unstable", 0) for s in steps), default=0)),
         "cutbacks": int(sum(s["cutbacks"] for s in steps)),
         "q_ratio_max": float(max(qr)) if qr else None,
         "q_ratio_last": float(qr[-1]) if qr else None,

@@ -52,3 +52,33 @@ def test_outputs_of_a_homogeneous_run(tmp_out):
     assert len(st["timings"]["micro"]) == comm.size
     assert st["q_ratio"] == pytest.approx(0.0, abs=1e-12)       # Q = q0 = 0 here
     assert (tmp_out / "fields.xdmf").is_file() and (tmp_out / "fields.h5").is_file()
+
+
+class _FlagsUnstable(NeoHookean):
+    """Neo-Hooke that reports its points with F_xx > 1.15 unstable (a wiring test double)."""
+
+    def evaluate(self, kin, state, want):
+        r = super().evaluate(kin, state, want)
+        r.stable = kin.F[:, 0, 0] <= 1.15
+        return r
+
+
+def test_unstable_points_are_counted_per_step(tmp_out):
+    """The committed responses' ``stable`` flags reach the step record, the log and forces.csv
+    (all ranks summed): none below F_xx = 1.15, every Gauss point above it."""
+    comm = MPI.COMM_WORLD
+    model = _FlagsUnstable(1.0, 2.0, q0=(0.0, 0.0))
+    msh = rectangle(comm, (3.0, 5.0), (2, 2))
+    S = build_fe2(msh, [("all", model, None)], patch_grips(msh, 0.6), use_Q=False,
+                  snes_options=dict(TIGHT), load_path=LoadPath(initial_step=0.1, max_step=0.1),
+                  prefix="io_unstable_")
+    w = RunWriter(S, tmp_out, {"name": "io-unstable"}, xdmf=False, extras=False)
+    S.solver.on_step.append(w.on_step)
+    recs = S.solver.solve()
+    w.finish()
+    n_points = comm.allreduce(S.rule.n_own)
+    stretch = [1 + 0.6 * r.load / 3.0 for r in recs]          # homogeneous F_xx at the step
+    assert [r.micro_unstable for r in recs] == [n_points if s > 1.15 else 0 for s in stretch]
+    comm.barrier()
+    rows = list(csv.DictReader(open(tmp_out / "forces.csv")))
+    assert [int(r["micro_unstable"]) for r in rows] == [r.micro_unstable for r in recs]
