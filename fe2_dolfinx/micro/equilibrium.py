@@ -210,6 +210,40 @@ class NetworkTopology:
                        for b in self.blocks.values()) + self.S_vec.data.nbytes * 3)
 
 
+def _energy_pair(a, b, aa, bb, gth, Me, dMe, need_K):
+    """Force and stiffness of angular pairs whose moment ``Me(θ)`` comes from an energy.
+
+    Args:
+        a, b: (..., 2) the two segment vectors from the pair's node; aa, bb their squared
+            lengths; gth (..., 6) ∇θ over (o, m, n); Me, dMe (...) moment and dMe/dθ.
+
+    Returns:
+        (g (..., 6), K (..., 6, 6) or None): ``Me ∇θ`` and ``dMe ∇θ ⊗ ∇θ + Me ∇∇θ``.
+    """
+    ge = Me[..., None] * gth
+    if not need_K:
+        return ge, None
+
+    def dp(v, vv):  # ∂p/∂v, p = R v/|v|²
+        Rv = v @ _R.T
+        return (_R - 2.0 * Rv[..., :, None] * v[..., None, :] / vv[..., None, None]) / vv[..., None, None]
+
+    Haa = -dp(a, aa)
+    Hbb = dp(b, bb)
+    # ∇∇θ mapped from (a, b) to (o, m, n): a = xm - xo, b = xn - xo
+    Ke = dMe[..., None, None] * gth[..., :, None] * gth[..., None, :]
+    MHa = Me[..., None, None] * Haa
+    MHb = Me[..., None, None] * Hbb
+    Ke[..., 2:4, 2:4] += MHa
+    Ke[..., 4:6, 4:6] += MHb
+    Ke[..., 0:2, 0:2] += MHa + MHb
+    Ke[..., 0:2, 2:4] -= MHa
+    Ke[..., 2:4, 0:2] -= MHa
+    Ke[..., 0:2, 4:6] -= MHb
+    Ke[..., 4:6, 0:2] -= MHb
+    return ge, Ke
+
+
 @dataclass(frozen=True)
 class NetworkMechanics:
     """Forces and stiffness of a network with given laws (vectorised over points).
@@ -350,28 +384,9 @@ class NetworkMechanics:
         gth = np.concatenate([pa - pb, -pa, pb], axis=2)       # (n, t, 6)
         n = x.shape[0]
         K = None
-        if topo.rotation == "energy" or Mb is not None:
-            Me, dMe = (M, dM) if topo.rotation == "energy" else (Mb, dMb)
-            ge = Me[..., None] * gth
-            Ke = None
-            if need_K:
-                def dp(v, vv):  # ∂p/∂v, p = R v/|v|²
-                    Rv = v @ _R.T
-                    return (_R[None, None] - 2.0 * Rv[..., :, None] * v[..., None, :] / vv[..., None, None]) / vv[..., None, None]
-                Haa = -dp(a, aa)
-                Hbb = dp(b, bb)
-                # map (a, b) Hessian to (o, m, n): a = xm - xo, b = xn - xo
-                H = np.zeros((n, len(t), 6, 6))
-                H[..., 2:4, 2:4] = Haa
-                H[..., 4:6, 4:6] = Hbb
-                H[..., 0:2, 0:2] = Haa + Hbb
-                H[..., 0:2, 2:4] = -Haa
-                H[..., 2:4, 0:2] = -Haa
-                H[..., 0:2, 4:6] = -Hbb
-                H[..., 4:6, 0:2] = -Hbb
-                Ke = dMe[..., None, None] * gth[..., :, None] * gth[..., None, :] + Me[..., None, None] * H
-            if topo.rotation == "energy":
-                return ge, Ke, th
+        if topo.rotation == "energy":
+            ge, Ke = _energy_pair(a, b, aa, bb, gth, M, dM, need_K)
+            return ge, Ke, th
         # chord force (paper eq. 16): B = M·gs along the chord m->n, applied at m and n
         # g of eq. 16 is the sign of the angle's determinant, +1 below π and −1 above; the
         # chord force jumps there (its moment about o is continuous: the chord passes through
@@ -402,9 +417,14 @@ class NetworkMechanics:
             K[..., 2:4, :] = -dB
             K[..., 4:6, :] = dB
         if Mb is not None:
-            g = g + ge
-            if need_K:
-                K = K + Ke
+            # the barrier acts on the few pairs inside it (θ < θ_b): only those are evaluated
+            act = (Mb != 0) | (dMb != 0)
+            if np.any(act):
+                ge, Ke = _energy_pair(a[act], b[act], aa[act], bb[act], gth[act], Mb[act],
+                                      dMb[act], need_K)
+                g[act] += ge
+                if need_K:
+                    K[act] += Ke
         return g, K, th
 
 
