@@ -107,6 +107,8 @@ def main(argv=None):
         subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, capture_output=True)
     rec = dict(benchmark="bench_warm_ab", date=datetime.datetime.now().isoformat(timespec="seconds"),
                command=" ".join(sys.argv), machine=machine_info(), baseline=args.baseline,
+               commit=subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                                     text=True).stdout.strip(),
                points=args.points, K=args.K, results=rows,
                load_average=os.getloadavg())
     path = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"bench_warm_ab-{datetime.date.today()}.json"
