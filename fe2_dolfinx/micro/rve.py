@@ -107,11 +107,15 @@ class NetworkRVE:
         averaging_length: l, the side of the material averaging area in macro length units.
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
-        store_sensitivities: keep dx_free/dF (the four F modes) in the state for the
-            first-order predictor, in float16 (``Y_DTYPE``): it only seeds Newton, so 3
-            significant digits are plenty (float64 sensitivities give the same predictor
-            residual, measured). A change of H moves the free nodes affinely in the predictor
-            (its drive is ~l/h of F's; the eight H modes would triple the state).
+        store_sensitivities: keep dx_free/dθ in the state for the first-order predictor, in
+            float16 (``Y_DTYPE``): it only seeds Newton, so 3 significant digits are plenty
+            (float64 sensitivities give the same predictor residual, measured).
+        predictor_H: once the RVE is driven by H, keep the eight H columns of dx_free/dθ too
+            (default; without H only the four F columns are kept). False keeps the four F
+            columns only (a third of the state) and moves the free nodes affinely with a
+            change of H: measured on the tiny Case-3 wound scene, that poorer guess sends
+            Newton to other (buckled) equilibria and into fall-backs (10× slower), so it is
+            only for RVEs driven by F alone or where memory matters more.
         batch_size: points evaluated together (bounds memory; see :meth:`evaluate`).
         max_substeps: largest number of continuation substeps tried for a point that fails
             (2, 4, ... up to this; 1 disables).
@@ -128,6 +132,7 @@ class NetworkRVE:
     averaging_length: float = 1.0
     newton: NewtonOptions = field(default_factory=NewtonOptions)
     store_sensitivities: bool = True
+    predictor_H: bool = True
     q_form: str = "objective"
     max_substeps: int = 8
     batch_size: int = 64
@@ -161,7 +166,7 @@ class NetworkRVE:
                       angles_degenerate=np.broadcast_to(self.topo.theta0[deg],
                                                         (n_points, int(deg.sum()))).copy())
         if self.store_sensitivities:
-            arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)
+            arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)   # grows to 12 with H
         return ArrayState(n_points, arrays)
 
     def state_angles(self, state) -> np.ndarray:
@@ -279,8 +284,10 @@ class NetworkRVE:
         has_Y = state["has_Y"][idx]
         if self.store_sensitivities and np.any(has_Y):
             dth = theta[idx][has_Y] - state["theta"][idx][has_Y]
-            dx = np.einsum("pfm,pm->pf", state["Y"][idx][has_Y].astype(float), dth[:, :4])
-            if H is not None:           # H modes: affine (see store_sensitivities)
+            Ys = state["Y"][idx][has_Y].astype(float)
+            m = Ys.shape[2]
+            dx = np.einsum("pfm,pm->pf", Ys, dth[:, :m])
+            if H is not None and m == 4:    # H modes: affine (see predictor_H)
                 dH = dth[:, 4:].reshape(-1, 2, 2, 2)
                 dx += 0.5 * self.averaging_length * np.einsum(
                     "pijk,bj,bk->pbi", dH, self.Y_f, self.Y_f).reshape(len(dx), -1)
@@ -474,12 +481,19 @@ class NetworkRVE:
                       has_Y=state["has_Y"].copy(),
                       angles_degenerate=eq.theta[:, topo.degenerate].copy())
         if self.store_sensitivities:
-            Ynew = state["Y"].copy()
+            Yold = state["Y"]
+            # four F columns; eight more once the RVE is driven by H (with predictor_H)
+            mY = 12 if (with_H and self.predictor_H) else Yold.shape[2]
+            Ynew = np.zeros((n, Yold.shape[1], mY), Y_DTYPE)
+            k = min(mY, Yold.shape[2])
+            Ynew[..., :k] = Yold[..., :k]
             if dxi is not None:
                 # a (nearly) singular network gives useless sensitivities: keep them only where
                 # finite and representable, else fall back to the affine guess next time
-                usable = np.all(np.abs(dxi[..., :4]) < Y_MAX, axis=(1, 2))
-                Ynew[usable] = dxi[usable][..., :4].astype(Y_DTYPE)
+                mY = Ynew.shape[2]
+                usable = np.all(np.abs(dxi[..., :mY]) < Y_MAX, axis=(1, 2))
+                Ynew[usable] = 0
+                Ynew[usable, :, :min(mY, m)] = dxi[usable][..., :mY].astype(Y_DTYPE)
                 arrays["has_Y"] = usable.copy()
             arrays["Y"] = Ynew
         resp.state = ArrayState(n, arrays)

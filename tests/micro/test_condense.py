@@ -115,3 +115,41 @@ def test_stable_reported_on_a_generated_network_in_tension():
     m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy")
     r = m.evaluate(Kinematics(np.diag([1.05, 1.0])[None]), m.initial_state(1), Want(tangent=True))
     assert r.converged.all() and r.stable.all()
+
+
+def _warm_H_residual(predictor_H, dH_scale=1.0, n=8):
+    """Scaled residual of the predictor's guess for a warm step that changes F and H."""
+    net = generated(100, 0.3, 88.0, seed=1)
+    rve = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy",
+                     averaging_length=0.1, predictor_H=predictor_H)
+    F0 = np.array([[1.1, 0.02], [0.0, 0.97]])
+    H0 = np.zeros((1, 2, 2, 2))
+    H0[0, 0, 0, 0], H0[0, 1, 0, 1], H0[0, 1, 1, 0] = 0.3, -0.2, -0.2
+    r = rve.evaluate(Kinematics(F0[None], H0), rve.initial_state(1), Want(tangent=False))
+    r = rve.evaluate(Kinematics(F0[None], H0), r.state, Want(tangent=True))
+    st = r.state.take(np.zeros(n, int))
+    rng = np.random.default_rng(0)
+    F = F0 + rng.uniform(-1e-3, 1e-3, (n, 2, 2))
+    H = H0 + dH_scale * rng.uniform(-1e-2, 1e-2, (n, 2, 2, 2))
+    H = 0.5 * (H + H.transpose(0, 1, 3, 2))
+    theta = np.concatenate([(F - np.eye(2)).reshape(n, 4), H.reshape(n, 8)], axis=1)
+    x0 = rve._initial_guess(F, H, theta, st, np.arange(n))
+    ev = rve.mech.evaluate(x0, rve._caps(F)[0], need_K=False, theta_ref=rve.state_angles(st))
+    return st["Y"].shape[2], np.median(eqm._residual_norm(rve.mech, ev["g"], ev["T"]))
+
+
+def test_predictor_keeps_the_H_columns_once_driven_by_H():
+    """Driven by F alone the state keeps 4 columns of dx/dθ; driven by H, 12, and the
+    predictor is then better than moving the free nodes affinely with ΔH (measured on the tiny
+    Case-3 wound scene: the affine guess cost 10× in fall-backs)."""
+    m = NetworkRVE(generated(40, seed=1), angular=AngularSpring(K=0.05))
+    F = np.diag([1.03, 1.0])[None]
+    assert m.evaluate(Kinematics(F), m.initial_state(1), Want(tangent=True)).state["Y"].shape[2] == 4
+    # with the H columns the guess is exact to first order in ΔH: ΔH adds nothing to the
+    # residual left by ΔF's second-order part (r0); the affine guess adds an O(ΔH) error
+    # (seen: r0 = 4.9e-3; ΔH scale 3: 4.9e-3 with, 1.9e-2 without the H columns)
+    _, r0 = _warm_H_residual(True, dH_scale=0.0)
+    m12, r12 = _warm_H_residual(True, dH_scale=3.0)
+    m4, r4 = _warm_H_residual(False, dH_scale=3.0)
+    assert (m12, m4) == (12, 4)
+    assert r12 < 1.1 * r0 and r4 > 2.0 * r12, (r0, r12, r4)
