@@ -537,7 +537,13 @@ class BlockLU:
         indptr = np.concatenate([(o["indptr"][None, :-1] + nnz * np.arange(n)[:, None]).ravel(), [n * nnz]])
         indices = (o["indices"][None, :] + nf * np.arange(n)[:, None]).ravel()
         At = sp.csc_matrix((vals[:, o["map"]].ravel(), indices, indptr), shape=(n * nf, n * nf))
-        self.lu = _factorize(At, order="NATURAL")
+        # symmetric (energy-based) K_ii: diagonal pivots only (threshold 0), i.e. L D Lᵀ. Near a
+        # stable equilibrium K_ii is positive definite and diagonal pivoting is as stable as
+        # Cholesky; with threshold 0.01 SuperLU still swapped rows at a few of the soft
+        # (angular, K = 0.005) columns of 500-fibril networks, which leaves the inertia unknown
+        # (seen at every Gauss point of Case 2 while the smallest eigenvalue was +0.94).
+        thresh = DIAG_PIVOT_THRESH if topo.rotation == "chord" else 0.0
+        self.lu = _factorize(At, diag_pivot_thresh=thresh, order="NATURAL")
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve K_ii x = rhs for every point: rhs (n, nf) or (n, nf, m), same shape out."""

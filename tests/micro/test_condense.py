@@ -153,3 +153,24 @@ def test_predictor_keeps_the_H_columns_once_driven_by_H():
     m4, r4 = _warm_H_residual(False, dH_scale=3.0)
     assert (m12, m4) == (12, 4)
     assert r12 < 1.1 * r0 and r4 > 2.0 * r12, (r0, r12, r4)
+
+
+def test_stable_flag_matches_the_eigenvalues_of_K_ii():
+    """The inertia read from the factorisation agrees with dense eigenvalues of K_ii at the
+    converged states of a small soft network (K = 0.005) under tension, shear and compression
+    (some of which Newton finds at saddle points: the check must see both verdicts)."""
+    net = generated(60, seed=2)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None)
+    Fs = np.array([np.diag([1.05, 1.0]), [[1.0, 0.05], [0.0, 1.0]], np.diag([0.99, 1.0]),
+                   np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98]),
+                   np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
+    r = m.evaluate(Kinematics(Fs), m.initial_state(len(Fs)), Want(tangent=True))
+    topo = m.topo
+    x = m._initial_guess(Fs, None, r.state["theta"], r.state, np.arange(len(Fs)), predictor=False)
+    ev = m.mech.evaluate(x, None, theta_ref=m.state_angles(r.state))
+    vals = (topo.blocks["ii"]["S"] @ ev["K_loc"].T).T
+    expect = [bool(np.linalg.eigvalsh(topo.block_matrix("ii", v).toarray()).min() > 0) for v in vals]
+    conv = r.converged
+    assert conv.sum() >= 6
+    assert r.stable[conv].tolist() == np.array(expect)[conv].tolist()
+    assert 0 < np.sum(np.array(expect)[conv]) < conv.sum()      # both verdicts occur
