@@ -35,7 +35,7 @@ from .network import Network
 log = logging.getLogger(__name__)
 
 __all__ = ["NetworkTopology", "NetworkMechanics", "NewtonOptions", "EquilibriumResult",
-           "solve_equilibrium", "condense", "TWO_PI"]
+           "solve_equilibrium", "minimize_energy", "condense", "TWO_PI"]
 
 TWO_PI = 2.0 * np.pi
 #: reference angle (rad) below which two segments at a node count as overlapping
@@ -729,6 +729,152 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[keep]
     # g, K_loc, T and the angles are those of the final x of every point (the line search
     # evaluates its trials with the stiffness and keeps what it accepts)
+    x = xf.reshape(n, -1, 2)
+    lb = getattr(mech.law, "barrier_stretch", 0.0)
+    if lb:
+        d = x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]]
+        barrier = np.sum(np.sqrt(np.einsum("pmi,pmi->pm", d, d)) / topo.L0 < lb, axis=1)
+    else:
+        barrier = np.zeros(n, int)
+    res = _residual_norm(mech, g, T)
+    conv &= np.isfinite(res)
+    out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
+    out.theta, out.mu, out.g, out.K_loc, out.factors = thr, mu, g, Kl, factors
+    return out
+
+
+#: 3-point Gauss-Legendre rule on [0, 1]: the energy change along a step from the work of the
+#: internal forces, ΔE = α ∫₀¹ g(x + tαd)·d dt (exact for ΔE up to degree 5 in t)
+_GL_T = np.array([0.5 - np.sqrt(15.0) / 10.0, 0.5, 0.5 + np.sqrt(15.0) / 10.0])
+_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
+
+
+def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
+                    opts: NewtonOptions = NewtonOptions(), theta_ref=None,
+                    max_iter: int = 300) -> EquilibriumResult:
+    """Newton minimisation of the network energy (energy-based models only), for many RVEs.
+
+    :func:`solve_equilibrium` drives the residual to zero and accepts steps that reduce its
+    norm; near a fold of the equilibrium path (a buckling or snap-through point, where K_ii
+    turns indefinite) that merit has a non-zero local minimum and Newton stalls. This solver
+    instead descends the energy: each step solves ``(K_ii + μ k I) d = −g`` with the smallest
+    shift μ (×10 from 1e-8) for which the factorisation has no negative pivot (inertia, see
+    ``docs/theory.md`` §6), so d is a descent direction; the step (trust limits as in
+    ``opts``) is accepted by an Armijo test on the energy change, computed from the internal
+    forces by 3-point Gauss quadrature along the step (no energy function needed). μ is
+    divided by 10 after full steps. It converges to a stable equilibrium (K_ii positive
+    definite), e.g. the buckled state after a snap-through.
+
+    Args:
+        as :func:`solve_equilibrium`; ``max_iter``: Newton iterations.
+
+    Returns:
+        EquilibriumResult (never raises for a hard point).
+
+    Raises:
+        InputError: the model is not conservative (``rotation="chord"``).
+    """
+    t0 = time.perf_counter()
+    topo = mech.topo
+    if topo.rotation == "chord":
+        raise InputError("minimize_energy: the chord model (paper eq. 16) has no energy; "
+                         "use solve_equilibrium")
+    n = x_init.shape[0]
+    fd = topo.fdofs
+    xf = x_init.reshape(n, -1).copy()
+    conv = np.zeros(n, bool)
+    its = np.zeros(n, int)
+    mu = np.zeros(n)
+    kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+    capa = None if cap is None else np.asarray(cap, float)
+    capsel = (lambda idx: None) if capa is None else (lambda idx: capa[idx])
+    nt = len(topo.triples)
+    thr = np.broadcast_to(topo.theta0, (n, nt)).copy() if theta_ref is None else np.array(theta_ref, float)
+    ev = mech.evaluate(xf.reshape(n, -1, 2), capa, need_K=True, theta_ref=thr)
+    g, Kl, T = ev["g"], ev["K_loc"], ev["T"]
+    thr = ev["theta"]
+    res = _residual_norm(mech, g, T)
+    nfact = 0
+    factors = FactorCache(n, topo.nf)
+    active = np.flatnonzero(np.isfinite(res))
+    if topo.nf == 0:
+        conv[:] = True
+        active = active[:0]
+    for it in range(max_iter + 1):
+        done = res[active] <= opts.rtol
+        conv[active[done]] = True
+        active = active[~done]
+        if len(active) == 0 or it == max_iter:
+            break
+        vals0 = (topo.blocks["ii"]["S"] @ Kl[active].T).T
+        # the smallest shift that makes K_ii + μ k I positive definite (per point)
+        lus = []
+        todo = np.arange(len(active))
+        for _ in range(30):
+            if len(todo) == 0:
+                break
+            v = vals0[todo].copy()
+            v[:, topo.diag_ii] += (mu[active[todo]] * kscale)[:, None]
+            try:
+                lu = BlockLU(topo, v)
+                neg = lu.negative_pivots()
+            except RuntimeError:
+                lu, neg = None, np.ones(len(todo), int)
+            nfact += 1
+            pd = neg == 0
+            if lu is not None and np.any(pd):
+                lus.append((lu, todo, pd))
+            bad = todo[~pd]
+            mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
+            todo = bad
+        dx = np.zeros((len(active), topo.nf))
+        have = np.zeros(len(active), bool)
+        for lu, sub, pd in lus:
+            sol = -lu.solve(g[active[sub]][:, fd])
+            dx[sub[pd]] = sol[pd]
+            have[sub[pd]] = True
+            if np.all(pd):
+                factors.add(lu, active[sub])
+        its[active] += 1
+        dx *= _step_scale(topo, xf[active], dx, opts)[:, None]
+        slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
+        alpha = np.ones(len(active))
+        pending = have & (slope < 0)
+        base = xf[active]
+        for ls in range(opts.ls_max + 4):
+            idx = np.flatnonzero(pending)
+            if len(idx) == 0:
+                break
+            pts = active[idx]
+            dE = np.zeros(len(idx))
+            for tq, wq in zip(_GL_T, _GL_W):
+                xt = base[idx].copy()
+                xt[:, fd] += (tq * alpha[idx])[:, None] * dx[idx]
+                gt = mech.evaluate(xt.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
+                                   theta_ref=thr[pts])["g"]
+                dE += wq * alpha[idx] * np.einsum("pf,pf->p", gt[:, fd], dx[idx])
+            ok = np.isfinite(dE) & (dE <= 1e-4 * alpha[idx] * slope[idx])
+            if np.any(ok):
+                sel = np.flatnonzero(ok)
+                trial = base[idx[sel]].copy()
+                trial[:, fd] += alpha[idx[sel], None] * dx[idx[sel]]
+                ps = pts[sel]
+                evn = mech.evaluate(trial.reshape(len(sel), -1, 2), capsel(ps), need_K=True,
+                                    theta_ref=thr[ps])
+                fine = np.all(np.isfinite(evn["g"]), axis=1)
+                acc, s2 = ps[fine], np.flatnonzero(fine)
+                xf[acc] = trial[s2]
+                g[acc], Kl[acc], T[acc] = evn["g"][s2], evn["K_loc"][s2], evn["T"][s2]
+                thr[acc] = evn["theta"][s2]
+                res[acc] = _residual_norm(mech, evn["g"][s2], evn["T"][s2])
+                ok[sel[~fine]] = False
+            pending[idx[ok]] = False
+            alpha[idx[~ok]] *= 0.5
+        rejected = active[pending | ~have]
+        full = active[~pending & have & (alpha == 1.0)]
+        mu[full] = np.where(mu[full] / 10.0 < opts.mu0, 0.0, mu[full] / 10.0)
+        mu[rejected] = np.maximum(mu[rejected] * 10.0, opts.mu0 * 100)
+        active = active[mu[active] < 1e12]
     x = xf.reshape(n, -1, 2)
     lb = getattr(mech.law, "barrier_stretch", 0.0)
     if lb:

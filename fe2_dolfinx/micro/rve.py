@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from .equilibrium import (TWO_PI, NetworkMechanics, NetworkTopology, NewtonOptions,
-                          _angle_ccw, condense, solve_equilibrium)
+                          _angle_ccw, condense, minimize_energy, solve_equilibrium)
 from .laws import AngularSpring, ExponentialLaw
 from .network import Network
 from .protocol import ArrayState, Kinematics, MicroResponse, Want
@@ -306,7 +306,8 @@ class NetworkRVE:
     def _solve(self, F, H, theta, cap, state):
         """Equilibrium at (F, H) for all points, with fall-backs for the points that fail:
         (1) restart from the committed configuration mapped by the incremental deformation
-        (no predictor), (2) continuation
+        (no predictor), (2) for energy-based models, energy minimisation
+        (:func:`~.equilibrium.minimize_energy`), (3) continuation
         from the state's drive in 2, 4, ... ``max_substeps`` equal substeps."""
         n = F.shape[0]
         topo = self.topo
@@ -332,6 +333,21 @@ class NetworkRVE:
                                     self.newton, theta_ref=angles[bad])
             merge(bad, sub)
             count(bad, sub)
+        # (2) energy-based models: minimise the energy (passes folds of the equilibrium path,
+        # where residual-based Newton stalls), from the predictor's guess, then the mapped one
+        eq.energy_minimised = 0
+        if self.rotation != "chord":
+            for predictor in (True, False):
+                bad = np.flatnonzero(~eq.converged)
+                if len(bad) == 0:
+                    break
+                xg = self._initial_guess(F, H, theta, state, bad, predictor=predictor)
+                sub = minimize_energy(self.mech, xg, None if cap is None else cap[bad],
+                                      self.newton, theta_ref=angles[bad])
+                ok = sub.converged
+                merge(bad[ok], sub, ok)
+                count(bad, sub)
+                eq.energy_minimised += int(ok.sum())
         k = 2
         while k <= self.max_substeps:
             bad = np.flatnonzero(~eq.converged)
@@ -401,7 +417,7 @@ class NetworkRVE:
                                                        ("gamma", ()), ("gamma_xx", ()),
                                                        ("gamma_yy", ()), ("phi", ()))}
         r.info = dict(seconds=0.0, seconds_equilibrium=0.0, substep_points=0, factorizations=0,
-                      failed=0, barrier_points=0)
+                      failed=0, barrier_points=0, energy_minimised=0)
         return r
 
     def _evaluate_batch(self, kin: Kinematics, state: ArrayState, want: Want) -> MicroResponse:
@@ -499,6 +515,7 @@ class NetworkRVE:
         resp.state = ArrayState(n, arrays)
         resp.info = dict(seconds=time.perf_counter() - t0, seconds_equilibrium=t_eq,
                          substep_points=int(np.sum(eq.substeps > 1)),
+                         energy_minimised=int(getattr(eq, "energy_minimised", 0)),
                          factorizations=eq.factorizations, failed=int(np.sum(~eq.converged)),
                          barrier_points=int(np.sum(eq.barrier > 0)))
         return resp

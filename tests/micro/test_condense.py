@@ -174,3 +174,23 @@ def test_stable_flag_matches_the_eigenvalues_of_K_ii():
     assert conv.sum() >= 6
     assert r.stable[conv].tolist() == np.array(expect)[conv].tolist()
     assert 0 < np.sum(np.array(expect)[conv]) < conv.sum()      # both verdicts occur
+
+
+def test_minimize_energy_leaves_a_saddle_for_the_buckled_minimum():
+    """Compressed straight fibril (two segments, λ = 0.97, K = 1: laterally unstable, see
+    above). From a slightly bent start, residual-based Newton returns to the straight saddle;
+    energy minimisation descends to a bent, stable equilibrium with lower energy."""
+    from fe2_dolfinx.micro.equilibrium import NewtonOptions, minimize_energy
+    m = NetworkRVE(chain(2), angular=AngularSpring(K=1.0), rotation="energy", cap=None)
+    x0 = np.array([[[0.015, 0.5], [0.5, 0.5 + 1e-3], [0.985, 0.5]]])
+    opts = NewtonOptions(rtol=1e-11)
+    newton = solve_equilibrium(m.mech, x0, None, opts)
+    emin = minimize_energy(m.mech, x0, None, opts)
+    assert newton.converged.all() and emin.converged.all()
+    assert abs(newton.x[0, 1, 1] - 0.5) < 1e-8                 # straight: the saddle
+    assert abs(emin.x[0, 1, 1] - 0.5) > 0.02                   # bent
+    for eq, want in ((newton, 1), (emin, 0)):
+        vals = (m.topo.blocks["ii"]["S"] @ eq.K_loc.T).T
+        assert int(np.sum(np.linalg.eigvalsh(m.topo.block_matrix("ii", vals[0]).toarray()) < 0)) == want
+    with pytest.raises(Exception, match="chord"):
+        minimize_energy(NetworkRVE(chain(2), rotation="chord").mech, x0)

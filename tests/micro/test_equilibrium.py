@@ -166,11 +166,27 @@ def test_hard_case_compression_energy_model():
     assert all(-m.law.alpha * nb / m.averaging_length <= r.P[0, 0, 0] <= 1e-9 for r in rs)
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: beyond ~18% (energy) / ~6% (chord) "
-                   "uniaxial compression Newton stalls on buckled 100-fibril networks")
-def test_hard_case_strong_compression_known_limitation():
+def test_hard_case_strong_compression_energy_model_passes_folds():
+    """Compression to 30 % of a 100-fibril network (energy model): beyond ~18 % residual-based
+    Newton stalls at folds of the equilibrium path (it did, before minimize_energy); the energy
+    minimisation fall-back must carry every step to a converged, stable (buckled) state."""
     net = generated(100, seed=8)
     m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", max_substeps=1)
+    rs = _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
+    _assert_reported(rs)
+    assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
+    assert all(r.stable.all() for r in rs)
+    assert sum(r.info["energy_minimised"] for r in rs) >= 1     # the fall-back was needed
+    nb = len(net.boundary)
+    assert all(-m.law.alpha * nb / m.averaging_length <= r.P[0, 0, 0] <= 1e-9 for r in rs)
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: beyond ~6 % uniaxial compression "
+                   "the chord model (no energy, so no minimisation fall-back) stalls on buckled "
+                   "100-fibril networks")
+def test_hard_case_strong_compression_chord_known_limitation():
+    net = generated(100, seed=8)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="chord", max_substeps=1)
     rs = _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
     _assert_reported(rs)
     assert all(r.converged.all() for r in rs)
