@@ -230,8 +230,11 @@ def _energy_pair(a, b, aa, bb, gth, Me, dMe, need_K):
 
     Haa = -dp(a, aa)
     Hbb = dp(b, bb)
-    # ∇∇θ mapped from (a, b) to (o, m, n): a = xm - xo, b = xn - xo
-    Ke = dMe[..., None, None] * gth[..., :, None] * gth[..., None, :]
+    # ∇∇θ mapped from (a, b) to (o, m, n): a = xm - xo, b = xn - xo. A pair that crossed its
+    # neighbour (θ ≤ 0) has a huge barrier stiffness that may overflow: harmless, such a
+    # configuration is flagged invalid (NaN forces) and the step rejected
+    with np.errstate(over="ignore", invalid="ignore"):
+        Ke = dMe[..., None, None] * gth[..., :, None] * gth[..., None, :]
     MHa = Me[..., None, None] * Haa
     MHb = Me[..., None, None] * Hbb
     Ke[..., 2:4, 2:4] += MHa
