@@ -810,8 +810,10 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         if len(active) == 0 or it == max_iter:
             break
         vals0 = (topo.blocks["ii"]["S"] @ Kl[active].T).T
-        # the smallest shift that makes K_ii + μ k I positive definite (per point)
-        lus = []
+        # the smallest shift that makes K_ii + μ k I positive definite (per point); each
+        # round's factorisation is used at once and dropped (memory: one at a time)
+        dx = np.zeros((len(active), topo.nf))
+        have = np.zeros(len(active), bool)
         todo = np.arange(len(active))
         for _ in range(30):
             if len(todo) == 0:
@@ -826,18 +828,16 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
             nfact += 1
             pd = neg == 0
             if lu is not None and np.any(pd):
-                lus.append((lu, todo, pd))
+                sol = -lu.solve(g[active[todo]][:, fd])
+                dx[todo[pd]] = sol[pd]
+                have[todo[pd]] = True
+                if np.all(pd):
+                    factors.add(lu, active[todo])
+            del lu
             bad = todo[~pd]
             mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
             todo = bad
-        dx = np.zeros((len(active), topo.nf))
-        have = np.zeros(len(active), bool)
-        for lu, sub, pd in lus:
-            sol = -lu.solve(g[active[sub]][:, fd])
-            dx[sub[pd]] = sol[pd]
-            have[sub[pd]] = True
-            if np.all(pd):
-                factors.add(lu, active[sub])
+        del vals0
         its[active] += 1
         dx *= _step_scale(topo, xf[active], dx, opts)[:, None]
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)

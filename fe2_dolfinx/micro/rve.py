@@ -45,6 +45,8 @@ CENTER = np.array([0.5, 0.5])
 #: unit drive; larger means a (nearly) singular network, where the predictor is useless)
 Y_DTYPE = np.float16
 Y_MAX = 6e4
+#: points per call of the energy-minimisation fall-back (memory bound)
+FALLBACK_CHUNK = 16
 
 
 def macro_stretch(F: np.ndarray):
@@ -341,13 +343,18 @@ class NetworkRVE:
                 bad = np.flatnonzero(~eq.converged)
                 if len(bad) == 0:
                     break
-                xg = self._initial_guess(F, H, theta, state, bad, predictor=predictor)
-                sub = minimize_energy(self.mech, xg, None if cap is None else cap[bad],
-                                      self.newton, theta_ref=angles[bad])
-                ok = sub.converged
-                merge(bad[ok], sub, ok)
-                count(bad, sub)
-                eq.energy_minimised += int(ok.sum())
+                # in chunks of FALLBACK_CHUNK points: bounds the memory of the shifted
+                # factorisations (a failing batch can be the whole batch)
+                for c in range(0, len(bad), FALLBACK_CHUNK):
+                    part = bad[c:c + FALLBACK_CHUNK]
+                    xg = self._initial_guess(F, H, theta, state, part, predictor=predictor)
+                    sub = minimize_energy(self.mech, xg, None if cap is None else cap[part],
+                                          self.newton, theta_ref=angles[part])
+                    ok = sub.converged
+                    merge(part[ok], sub, ok)
+                    count(part, sub)
+                    eq.energy_minimised += int(ok.sum())
+                    del sub
         k = 2
         while k <= self.max_substeps:
             bad = np.flatnonzero(~eq.converged)
@@ -447,6 +454,7 @@ class NetworkRVE:
                            inertia=symmetric)
             dxi, dfb, g, cond_ok = out[:4]
             eq.converged &= cond_ok
+            eq.factors = None                   # the factorisations are not needed any more
             # stability (energy-based models): K_ii positive definite. The chord force is not
             # conservative: no energy minimum to test, so no claim is made (None).
             stable = (out[4] == 0) if symmetric else None
