@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import ufl
 
+from .._platform import release_free_memory
 from ..micro.protocol import Kinematics, MicroModel, MicroResponse, Want
 from . import _compat
 from .forms import make_fields
@@ -230,6 +231,8 @@ class Coupler:
             for f in self.fields.values():
                 f.x.scatter_forward()
         self._memo = _Memo(F, H, responses, tangent, ok)
+        with self.timings("other"):
+            release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
         return ok
 
     def _fill(self, responses: list, tangent: bool) -> None:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._platform import limit_heap_fragmentation
 from ..errors import SceneError
 from .schema import Scene
 
@@ -132,6 +133,7 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=()) -> SceneRun:
     Raises:
         LoadStepError: the load path failed (outputs hold the last converged state).
     """
+    limit_heap_fragmentation()
     from ..macro.io import RunWriter
     S = build_scene(scene, comm)
     out = scene.tables["output"]
