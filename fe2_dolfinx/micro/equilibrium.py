@@ -627,6 +627,31 @@ def _step_scale(topo, xf, dx, opts):
     return scale
 
 
+def _kscale(mech) -> float:
+    """Stiffness scale k = αβ / mean L⁰ of the Levenberg-Marquardt / positivity shifts."""
+    return getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(mech.topo.L0)), 1e-12)
+
+
+def _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0) -> EquilibriumResult:
+    """The result record of a Newton solve. g, K_loc, T and the angles are those of the final
+    x of every point (the line searches evaluate their trials with the stiffness and keep what
+    they accept), so nothing is evaluated again here."""
+    topo = mech.topo
+    n = xf.shape[0]
+    x = xf.reshape(n, -1, 2)
+    lb = getattr(mech.law, "barrier_stretch", 0.0)
+    if lb:
+        d = x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]]
+        barrier = np.sum(np.sqrt(np.einsum("pmi,pmi->pm", d, d)) / topo.L0 < lb, axis=1)
+    else:
+        barrier = np.zeros(n, int)
+    res = _residual_norm(mech, g, T)
+    conv &= np.isfinite(res)
+    out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
+    out.theta, out.mu, out.g, out.K_loc, out.factors = thr, mu, g, Kl, factors
+    return out
+
+
 def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                       opts: NewtonOptions = NewtonOptions(), theta_ref=None) -> EquilibriumResult:
     """Damped Newton on the free nodes of many RVEs at once.
@@ -659,7 +684,7 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     conv = np.zeros(n, bool)
     its = np.zeros(n, int)
     mu = np.zeros(n)
-    kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+    kscale = _kscale(mech)
     capa = None if cap is None else np.asarray(cap, float)
     nt = len(topo.triples)
     thr = np.broadcast_to(topo.theta0, (n, nt)).copy() if theta_ref is None else np.array(theta_ref, float)
@@ -730,20 +755,7 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         conv[active[floor]] = True
         keep = ~floor & (mu[active] < 1e12)       # an exploded shift means a hopeless point
         active = active[keep]
-    # g, K_loc, T and the angles are those of the final x of every point (the line search
-    # evaluates its trials with the stiffness and keeps what it accepts)
-    x = xf.reshape(n, -1, 2)
-    lb = getattr(mech.law, "barrier_stretch", 0.0)
-    if lb:
-        d = x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]]
-        barrier = np.sum(np.sqrt(np.einsum("pmi,pmi->pm", d, d)) / topo.L0 < lb, axis=1)
-    else:
-        barrier = np.zeros(n, int)
-    res = _residual_norm(mech, g, T)
-    conv &= np.isfinite(res)
-    out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
-    out.theta, out.mu, out.g, out.K_loc, out.factors = thr, mu, g, Kl, factors
-    return out
+    return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 
 #: 3-point Gauss-Legendre rule on [0, 1]: the energy change along a step from the work of the
@@ -788,7 +800,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     conv = np.zeros(n, bool)
     its = np.zeros(n, int)
     mu = np.zeros(n)
-    kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+    kscale = _kscale(mech)
     capa = None if cap is None else np.asarray(cap, float)
     capsel = (lambda idx: None) if capa is None else (lambda idx: capa[idx])
     nt = len(topo.triples)
@@ -878,18 +890,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         mu[full] = np.where(mu[full] / 10.0 < opts.mu0, 0.0, mu[full] / 10.0)
         mu[rejected] = np.maximum(mu[rejected] * 10.0, opts.mu0 * 100)
         active = active[mu[active] < 1e12]
-    x = xf.reshape(n, -1, 2)
-    lb = getattr(mech.law, "barrier_stretch", 0.0)
-    if lb:
-        d = x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]]
-        barrier = np.sum(np.sqrt(np.einsum("pmi,pmi->pm", d, d)) / topo.L0 < lb, axis=1)
-    else:
-        barrier = np.zeros(n, int)
-    res = _residual_norm(mech, g, T)
-    conv &= np.isfinite(res)
-    out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
-    out.theta, out.mu, out.g, out.K_loc, out.factors = thr, mu, g, Kl, factors
-    return out
+    return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 
 #: iterative refinement of a reused factorisation (condense): converged when every column's
@@ -1000,7 +1001,7 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
     neg = np.full(n, -1)
     if nfd:
         vals = V["ii"].copy()
-        kscale = getattr(mech.law, "stiffness0", mech.force_scale) / max(float(np.mean(topo.L0)), 1e-12)
+        kscale = _kscale(mech)
         if mu:
             vals[:, topo.diag_ii] += mu * kscale
         sol = np.full((n, nfd, m), np.nan)
