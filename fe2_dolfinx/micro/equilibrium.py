@@ -444,7 +444,13 @@ class NewtonOptions:
         max_dstretch: largest change of a segment stretch per Newton step.
         ls_max: line-search halvings before the step is rejected and regularisation raised.
         mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
-            applied after a rejected step or a singular factorisation.
+            applied after a singular factorisation; a shift relaxed below it is dropped.
+        mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
+            further rejection. 1e-2 rather than the former 1e-6: on the buckling-prone points
+            of scene 2 (500 fibrils, K = 0.005) a small first shift took up to 7 rejected
+            iterations (a factorisation and a full line search each) to reach the useful range
+            ~1; with 1e-2 the same points reach the same states (P within 1e-10) in 20-35 %
+            fewer iterations (``docs/performance.md``).
         xtol: also converged when the Newton correction is below xtol and the residual is below
             sqrt(rtol) · force scale (a residual floor from stiff short-segment springs).
     """
@@ -456,6 +462,7 @@ class NewtonOptions:
     max_dstretch: float = 0.2
     ls_max: int = 8
     mu0: float = 1e-8
+    mu_reject: float = 1e-2
     xtol: float = 1e-12
 
 
@@ -733,23 +740,32 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
             trial = base[idx].copy()
             trial[:, fd] += alpha[idx, None] * dx[idx]
             pts = active[idx]
-            ev = mech.evaluate(trial.reshape(len(idx), -1, 2), capsel(pts), need_K=True,
+            # the full step (usually accepted) is evaluated with its stiffness; backtracked
+            # trials with the forces only (5x cheaper at 500 fibrils), and the stiffness of
+            # those accepted is evaluated once afterwards
+            withK = ls == 0
+            ev = mech.evaluate(trial.reshape(len(idx), -1, 2), capsel(pts), need_K=withK,
                                theta_ref=thr[pts])
             rn = _residual_norm(mech, ev["g"], ev["T"])
             mn = _merit(mech, ev["g"], ev["T"])
             ok = np.isfinite(mn) & ((mn < (1 - 1e-4 * alpha[idx]) * merit[pts]) |
                                     (rn <= opts.rtol) | small[idx])
             acc, sel = pts[ok], np.flatnonzero(ok)
-            xf[acc] = trial[sel]
-            g[acc], Kl[acc], T[acc] = ev["g"][sel], ev["K_loc"][sel], ev["T"][sel]
-            thr[acc] = ev["theta"][sel]
-            res[acc], merit[acc] = rn[sel], mn[sel]
+            xa = trial[sel]
+            ea = {k: ev[k][sel] for k in ("g", "T", "theta")}
+            if len(sel):
+                ea["K_loc"] = ev["K_loc"][sel] if withK else mech.evaluate(
+                    xa.reshape(len(sel), -1, 2), capsel(acc), need_K=True,
+                    theta_ref=thr[acc])["K_loc"]
+                xf[acc] = xa
+                g[acc], Kl[acc], T[acc], thr[acc] = ea["g"], ea["K_loc"], ea["T"], ea["theta"]
+                res[acc], merit[acc] = rn[sel], mn[sel]
             pending[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
         rejected = active[pending | bad]
         full = active[~pending & ~bad & (alpha == 1.0)]
         mu[full] = np.where(mu[full] / 1e3 < opts.mu0, 0.0, mu[full] / 1e3)
-        mu[rejected] = np.maximum(mu[rejected] * 10, opts.mu0 * 100)
+        mu[rejected] = np.maximum(mu[rejected] * 10, opts.mu_reject)
         # residual floor: the correction vanishes while the residual is small but not tiny
         floor = small & ~pending & (res[active] <= np.sqrt(opts.rtol))
         conv[active[floor]] = True
