@@ -74,6 +74,9 @@ def parse(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="any further scene override KEY=VALUE")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--resume", default=None, metavar="RUN",
+                   help="go on from the checkpoint of an earlier run of the same scene (its "
+                        "folder); --out must be a new folder")
     return p.parse_args(argv)
 # -
 
@@ -141,11 +144,11 @@ def run_demo(argv=None, comm=None) -> dict:
     if a.model == "affine":
         _affine_params(raw)
     scene = parse_scene(raw, ROOT / "fe2_dolfinx" / "scenes" / "case2.toml")
-    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0))
+    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0), previous=a.resume)
     t0 = time.perf_counter()
     failure = None
     try:
-        run_scene(scene, comm, out, on_step=[snaps])
+        run_scene(scene, comm, out, on_step=[snaps], resume=a.resume)
     except LoadStepError as exc:
         failure = str(exc)
     snaps.final(None)

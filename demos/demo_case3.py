@@ -72,6 +72,9 @@ def parse(argv=None):
     p.add_argument("--rotation", choices=("chord", "energy"), default=None)
     p.add_argument("--extension", type=float, default=None, help="grip displacement (mm)")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--resume", default=None, metavar="RUN",
+                   help="go on from the checkpoints of an earlier run (its top folder, holding "
+                        "normal/, wound/, mixed/); --out must be a new folder")
     return p.parse_args(argv)
 # -
 
@@ -116,10 +119,11 @@ def run_one(a, kind, out, comm):
     for o in ov:
         apply_override(raw, o)
     scene = parse_scene(raw, path)
-    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0))
+    prev = None if a.resume is None else Path(a.resume) / kind
+    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0), previous=prev)
     failure = None
     try:
-        run_scene(scene, comm, out, on_step=[snaps])
+        run_scene(scene, comm, out, on_step=[snaps], resume=prev)
     except LoadStepError as exc:
         failure = str(exc)
     snaps.final(None)

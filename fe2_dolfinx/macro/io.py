@@ -92,12 +92,16 @@ class RunWriter:
         xdmf: write fields.xdmf.
         extras: ask the models for extras (orientation, birefringence) at each written step.
         every: write fields every ``every`` accepted steps (CSV/JSON every step).
+        previous_steps: step records (``run.json`` dicts) of the run this one resumes
+            (:mod:`~fe2_dolfinx.macro.checkpoint`): written first to ``forces.csv`` and
+            ``run.json``, so both hold the whole load path (fields only from the resumed steps).
+        resumed_from: where the resumed run's checkpoint was (recorded in ``run.json``).
 
     Collective: construction, :meth:`on_step`, :meth:`on_failure`, :meth:`close`.
     """
 
     def __init__(self, S: FE2Setup, outdir, scene: dict | None = None, *, xdmf: bool = True,
-                 extras: bool = False, every: int = 1):
+                 extras: bool = False, every: int = 1, previous_steps=(), resumed_from=None):
         self.S, self.comm = S, S.msh.comm
         self.outdir = Path(outdir)
         self.rank0 = self.comm.rank == 0
@@ -108,7 +112,11 @@ class RunWriter:
         self.t0 = time.perf_counter()
         self.record = {"scene": scene or {}, "provenance": provenance() if self.rank0 else {},
                        "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-                       "mpi_size": self.comm.size, "status": "running", "steps": []}
+                       "mpi_size": self.comm.size, "status": "running",
+                       "steps": [dict(d) for d in previous_steps]}
+        if resumed_from is not None:
+            self.record["resumed_from"] = {"checkpoint": str(resumed_from),
+                                           "after_step": len(previous_steps)}
         self._dg0: dict = {}
         self._last_t = None
         self._xf = None
@@ -127,6 +135,8 @@ class RunWriter:
             head += ["snes_iterations", "micro_iterations", "micro_failures", "micro_unstable",
                      "cutbacks", "q_ratio"]
             self._csv_writer.writerow(head)
+            for d in previous_steps:
+                self._csv_writer.writerow(self._csv_row(d))
             self._csv.flush()
 
     # ------------------------------------------------------------------ hooks
@@ -141,14 +151,19 @@ class RunWriter:
         d["q_ratio"] = qr
         self.record["steps"].append(d)
         if self.rank0:
-            row = [rec.step, rec.load]
-            for g in self._grips:
-                row += list(rec.grip_displacement[g]) + list(rec.reactions[g])
-            row += [rec.snes_iterations, rec.micro_iterations, rec.micro_failures,
-                    rec.micro_unstable, rec.cutbacks, "" if qr is None else qr]
-            self._csv_writer.writerow(row)
+            self._csv_writer.writerow(self._csv_row(d))
             self._csv.flush()
         self._write_json()
+
+    def _csv_row(self, d: dict) -> list:
+        row = [d["step"], d["load"]]
+        for g in self._grips:
+            row += [float("nan") if x is None else x for x in d["grip_displacement"][g]]
+            row += list(d["reactions"][g])
+        qr = d.get("q_ratio")
+        row += [d["snes_iterations"], d["micro_iterations"], d["micro_failures"],
+                d.get("micro_unstable", ""), d["cutbacks"], "" if qr is None else qr]
+        return row
 
     def on_failure(self, solver, message: str) -> None:
         """The load path failed: write the last converged state and the record. Collective."""

@@ -51,10 +51,14 @@ class MicroSnapshots:
             the end, see :meth:`final`).
         at_loads: also save at the first accepted step whose load reaches each of these values.
         probe: reference point of the probe cell (None: the centre of the domain).
+        previous: the folder of the run this one resumes (:mod:`.checkpoint`): its
+            snapshots and probe rows are copied first, and the ``at_loads`` it already passed
+            are not saved again.
     """
 
-    def __init__(self, outdir, every: int = 0, at_loads=(), probe=None):
+    def __init__(self, outdir, every: int = 0, at_loads=(), probe=None, previous=None):
         self.outdir = Path(outdir) / "snapshots"
+        self.previous = None if previous is None else Path(previous) / "snapshots"
         self.every = int(every)
         self.at_loads = sorted(float(a) for a in at_loads)
         self.probe = probe
@@ -65,7 +69,7 @@ class MicroSnapshots:
         self.saved: list = []
 
     # ------------------------------------------------------------------ set-up
-    def _init(self, solver):
+    def _init(self, solver, lam_before=0.0):
         prob = solver.problem
         c = prob.coupler
         self.coupler, self.rule, self.comm = c, c.rule, c.comm
@@ -103,21 +107,43 @@ class MicroSnapshots:
         self.u_dofs = np.array([V.dofmap.cell_dofs(ci) for ci in range(rule.n_own_cells)],
                                dtype=int).reshape(-1, 4)
         self.mids = mids
+        done = None
         if comm.rank == 0:
             self.outdir.mkdir(parents=True, exist_ok=True)
+            if self.previous is not None and self.previous.is_dir():
+                done = self._copy_previous(lam_before)
             for r in c.regions:
                 net = r.model.network
                 topo = getattr(r.model, "topo", None)
                 free = topo.fnodes if topo is not None else np.arange(0)
                 np.savez(self.outdir / f"topology_{r.name}.npz", nodes=net.nodes,
                          segments=net.segments, free=free)
-        comm.barrier()
+        done = comm.bcast(done, root=0)
+        if done:
+            self._done_loads.update(done)
         self._setup = True
+
+    def _copy_previous(self, lam):
+        """Copy the resumed run's snapshots and probe rows up to ``lam`` (rank 0)."""
+        import shutil
+        for f in sorted(self.previous.glob("step_*.npz")):
+            shutil.copy2(f, self.outdir / f.name)
+        src = self.previous / "probe.csv"
+        if src.is_file():
+            rows = list(csv.reader(open(src, newline="")))
+            if rows:
+                self._keys = rows[0][4:]
+                self._csv = open(self.outdir / "probe.csv", "w", newline="")
+                w = csv.writer(self._csv)
+                w.writerow(rows[0])
+                w.writerows(r for r in rows[1:] if float(r[1]) <= lam + 1e-12)
+                self._csv.flush()
+        return [a for a in self.at_loads if a <= lam + 1e-9]
 
     # ------------------------------------------------------------------ hook
     def __call__(self, solver, rec) -> None:
         if not self._setup:
-            self._init(solver)
+            self._init(solver, rec.load - rec.dlam)     # the load before this step
         F, H = self.coupler.kinematics()
         self._write_probe(rec, F, H)
         save = (self.every > 0 and rec.step % self.every == 0)

@@ -169,6 +169,30 @@ class MacroSolver:
         self.on_step: list = []
         self.on_failure: list = []
         self.total_cutbacks = 0
+        # predictor history and next increment, kept across solve() calls and checkpoints
+        self._u_older: np.ndarray | None = None
+        self._lam_older = 0.0
+        self._dlam: float | None = None
+        self._step_offset = 0
+
+    def history(self) -> dict:
+        """The load path's memory after the last accepted step: ``u_older`` (the local
+        displacement array at the load before, or None), ``lam_older`` and ``dlam`` (the next
+        increment). Used by :mod:`~fe2_dolfinx.macro.checkpoint`."""
+        return {"u_older": self._u_older, "lam_older": self._lam_older, "dlam": self._dlam}
+
+    def restore(self, lam: float, u_older, lam_older: float, dlam, total_cutbacks: int = 0,
+                n_steps: int = 0) -> None:
+        """Continue a load path from a checkpoint (the problem's ``u`` and micro states are
+        restored by the caller): load, predictor history, next increment, and the number of
+        steps already taken (records continue their numbering)."""
+        self.lam = float(lam)
+        self._u_older = None if u_older is None else np.array(u_older, dtype=float)
+        self._lam_older = float(lam_older)
+        self._dlam = None if dlam is None else float(dlam)
+        self.total_cutbacks = int(total_cutbacks)
+        self._step_offset = int(n_steps)
+        self.problem.set_load(self.lam)
 
     # ------------------------------------------------------------------ one attempt
     def _attempt(self, lam: float, u_old: np.ndarray, u_older: np.ndarray | None,
@@ -252,8 +276,11 @@ class MacroSolver:
         u = prob.u
         tm = prob.timings
         u_old = u.x.array.copy()
-        u_older, lam_older = None, self.lam
-        dlam = min(path.initial_step, path.max_step)
+        if self._u_older is not None and self._u_older.shape == u_old.shape:
+            u_older, lam_older = self._u_older, self._lam_older
+        else:
+            u_older, lam_older = None, self.lam
+        dlam = self._dlam if self._dlam else min(path.initial_step, path.max_step)
         new = []
         cut = 0
         t_step, snap = time.perf_counter(), tm.snapshot()
@@ -275,13 +302,14 @@ class MacroSolver:
                 u_older, lam_older = u_old, self.lam
                 u_old = u.x.array.copy()
                 self.lam = trial
+                if its <= path.grow_below:
+                    dlam = min(dlam * path.growth, path.max_step)
+                self._u_older, self._lam_older, self._dlam = u_older, lam_older, dlam
                 self.records.append(rec)
                 new.append(rec)
                 self._log(rec)
                 for hook in self.on_step:
                     hook(self, rec)
-                if its <= path.grow_below:
-                    dlam = min(dlam * path.growth, path.max_step)
                 cut = 0
                 t_step, snap = time.perf_counter(), tm.snapshot()
                 prob.reset_stats()
@@ -320,7 +348,7 @@ class MacroSolver:
             mx = self.comm.allreduce(st.max_iterations, op=_max_op())
             per_rank = self.comm.allgather(timings)
         return StepRecord(
-            step=len(self.records) + 1, load=float(lam), dlam=float(dlam),
+            step=self._step_offset + len(self.records) + 1, load=float(lam), dlam=float(dlam),
             snes_iterations=int(its), reason=str(SNES_REASONS.get(reason, reason)),
             residual_history=list(self._hist), cutbacks=int(cut),
             # sweeps are counted on every rank alike: the sum over ranks / size is the count

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -124,23 +125,49 @@ def _scene_record(scene: Scene) -> dict:
             "models": models}
 
 
-def run_scene(scene: Scene, comm, outdir=None, on_step=()) -> SceneRun:
+def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> SceneRun:
     """Run a scene to its target load, writing outputs as it goes. Collective.
 
     ``on_step``: extra hooks ``f(solver, record)`` run after the writer's on every accepted
-    step (e.g. :class:`~fe2_dolfinx.macro.snapshots.MicroSnapshots`).
+    step (e.g. :class:`~fe2_dolfinx.macro.snapshots.MicroSnapshots`). A checkpoint
+    (``checkpoint.npz``, :mod:`fe2_dolfinx.macro.checkpoint`) is written after every
+    ``output.checkpoint``-th accepted step (default 1; 0: none). ``resume``: a checkpoint file
+    or the folder of an earlier run of the same scene: the load path goes on from its last
+    converged step; ``forces.csv`` and ``run.json`` of the new folder hold the whole path.
+    The new folder must not be the old one (its fields file would be overwritten).
 
     Raises:
         LoadStepError: the load path failed (outputs hold the last converged state).
+        InputError: ``resume`` names no readable checkpoint of this scene, or the same folder.
     """
     limit_heap_fragmentation()
+    from ..errors import InputError
+    from ..macro.checkpoint import CHECKPOINT_NAME, Checkpointer, load_checkpoint, read_meta
     from ..macro.io import RunWriter
-    S = build_scene(scene, comm)
     out = scene.tables["output"]
-    writer = RunWriter(S, outdir or scene.output_dir(), _scene_record(scene), xdmf=out["xdmf"],
-                       extras=out["extras"], every=out["every"])
+    outdir = Path(outdir or scene.output_dir())
+    record = _scene_record(scene)
+    meta = None
+    if resume is not None:
+        resume = Path(resume)
+        ck = resume / CHECKPOINT_NAME if resume.is_dir() else resume
+        if ck.parent.resolve() == outdir.resolve():
+            raise InputError(f"resume: the output folder {str(outdir)!r} is the folder of the "
+                             f"checkpoint; give the resumed run a new folder (nothing written "
+                             f"there is overwritten)")
+        read_meta(ck)                      # clear error before anything is built
+    S = build_scene(scene, comm)
+    if resume is not None:
+        meta = load_checkpoint(S, ck, record)
+    writer = RunWriter(S, outdir, record, xdmf=out["xdmf"],
+                       extras=out["extras"], every=out["every"],
+                       previous_steps=meta["steps"] if meta else (),
+                       resumed_from=ck if meta else None)
     S.solver.on_step.append(writer.on_step)
     S.solver.on_failure.append(writer.on_failure)
+    if out["checkpoint"] > 0:
+        S.solver.on_step.append(Checkpointer(S, outdir, record, lambda: writer.record["steps"],
+                                             every=out["checkpoint"]))
     S.solver.on_step.extend(on_step)
     if comm.rank == 0:
         log.info("scene %s: %d cells, %d Gauss points, %d ranks, regions %s, Q %s, H %s",

@@ -135,6 +135,7 @@ SCHEMA = {
         "xdmf": (_bool, True),
         "extras": (_bool, False),
         "every": (lambda w, v: _int(w, v, 1), 1),
+        "checkpoint": (lambda w, v: _int(w, v, 0), 1),
     },
 }
 
