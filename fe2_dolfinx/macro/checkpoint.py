@@ -54,8 +54,14 @@ def _owned_dofs(u):
 
 
 def _gather(comm, a):
+    """Concatenate the ranks' point-major arrays on rank 0 (None elsewhere). A rank without
+    points of a region holds that region's initial state, whose trailing shape may differ
+    (e.g. the 4-column sensitivities before the first H drive): its empty part is dropped."""
     parts = comm.gather(np.ascontiguousarray(a), root=0)
-    return np.concatenate(parts, axis=0) if comm.rank == 0 else None
+    if comm.rank != 0:
+        return None
+    full = [p for p in parts if len(p)]
+    return np.concatenate(full or parts[:1], axis=0)
 
 
 class Checkpointer:

@@ -910,14 +910,18 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
 
 
 #: iterative refinement of a reused factorisation (condense): converged when every column's
-#: correction is below REFINE_TOL of that column's size, or when the corrections stop
+#: remaining error is below REFINE_TOL of that column's size, or when the corrections stop
 #: shrinking below REFINE_FLOOR (round-off of the ill-conditioned K_ii: a fresh direct solve is
-#: no more accurate; seen at 1e-11 to 3e-11 with the chord model at K = 0.01). Otherwise give
-#: up after REFINE_MAX corrections or when a correction shrinks by less than half, and
+#: no more accurate; seen at 1e-11 to 3e-11 with the chord model at K = 0.01). The remaining
+#: error after a correction c_k is estimated from the observed contraction ρ = |c_k| / |c_{k-1}|
+#: as ρ |c_k| (the next correction), accepted only when ρ ≤ REFINE_RHO (a clearly contracting
+#: iteration); the first correction, with no ρ yet, must itself be below REFINE_TOL. Otherwise
+#: give up after REFINE_MAX corrections or when a correction shrinks by less than half, and
 #: factorise afresh. 1e-10 is two orders below what the macro Newton needs of its tangent (its
 #: relative tolerance is 1e-8) and far below the FD checks' 1e-5.
 REFINE_TOL = 1e-10
 REFINE_FLOOR = 1e-8
+REFINE_RHO = 0.1
 REFINE_MAX = 8
 
 
@@ -952,7 +956,10 @@ def _refined_solve(topo, lu, lu_points, targets, pos, vals, rhs):
         corr = np.max(np.abs(dX[todo]), axis=1)
         rel = np.max(corr / np.maximum(size, 1e-300), axis=1)      # worst column
         stalled = ~(rel <= 0.5 * last[todo])
-        good = (rel <= REFINE_TOL) | (stalled & (rel <= REFINE_FLOOR))
+        prev = last[todo]
+        rho = np.where(np.isfinite(prev), rel / np.where(np.isfinite(prev), prev, 1.0), np.inf)
+        good = ((rel <= REFINE_TOL) | ((rho <= REFINE_RHO) & (rho * rel <= REFINE_TOL))
+                | (stalled & (rel <= REFINE_FLOOR)))
         ok[todo[good]] = True
         slow = ~good & stalled
         last[todo] = rel
