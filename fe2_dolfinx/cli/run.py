@@ -1,11 +1,13 @@
 """``fe2 run SCENE.toml``: run an FE² scene (also under ``mpirun -n P fe2 run ...``).
 
-    fe2 run SCENE [--set KEY=VALUE ...] [--out DIR] [--check]
+    fe2 run SCENE [--set KEY=VALUE ...] [--out DIR] [--check] [--resume RUN]
 
 SCENE is a scene file or the name of a packaged scene (``fe2 run case2_small``). ``--set``
 overrides any scene key before validation (TOML values: ``--set mesh.divisions=[9,15]``,
 ``--set regions[0].params.K=0.01``). ``--check`` validates the scene (and builds its micro
 models) without running. The scene is validated completely before any FE work starts.
+``--resume RUN`` goes on from the checkpoint (``checkpoint.npz``, written after every accepted
+step) of an earlier run of the same scene, into a new ``--out`` folder.
 """
 from __future__ import annotations
 
@@ -28,6 +30,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", default=None, help="output folder (default: scene output.dir, "
                                                 "else out_<scene name>)")
     p.add_argument("--check", action="store_true", help="validate the scene and stop")
+    p.add_argument("--resume", default=None, metavar="RUN",
+                   help="continue from the checkpoint of an earlier run of this scene (its "
+                        "folder or checkpoint.npz); --out must be a new folder")
     p.set_defaults(func=run)
 
 
@@ -42,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
     from ..scenes.runner import run_scene
-    res = run_scene(scene, MPI.COMM_WORLD, args.out)
+    res = run_scene(scene, MPI.COMM_WORLD, args.out, resume=args.resume)
     if MPI.COMM_WORLD.rank == 0 and res.records:
         last = res.records[-1]
         log.info("done: %d steps, lam %.6g, outputs in %s", len(res.records), last.load,
