@@ -5,6 +5,7 @@ Usage::
 
     python benchmarks/bench_warm_ab.py [--baseline 2267ee4] [--sizes 130 270 500]
                                        [--rotations chord energy] [--points 100] [--repeats 3]
+                                       [--scene2]
 
 The baseline is checked out with ``git worktree`` into a temporary folder; each measurement is
 a fresh one-thread subprocess (``OMP_NUM_THREADS=1``) that imports either the baseline or this
@@ -14,6 +15,8 @@ random draw for A and B), stress + dP/dF, CPU seconds of the step (``time.proces
 Measurements alternate A, B, A, B, ...; the figure is the median per side and the ratio
 baseline / this tree. The iteration counts of both sides are printed too: the same numbers
 mean the same Newton paths (the speed-up changes how, not what, is solved).
+``--scene2``: scene 2's micromesh (κ = 0.3 about 88°, seed 1, averaging length 0.1) driven as
+in the FE² run, by F0 = diag(1.05, 0.99) and a bilinear mode H, with Q and 12-column tangents.
 
 Writes ``benchmarks/results/bench_warm_ab-<date>.json`` with the machine information.
 """
@@ -41,16 +44,27 @@ from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw
 from fe2_dolfinx.micro.protocol import Kinematics, Want
 from fe2_dolfinx.micro.rve import NetworkRVE
 nf, rotation, n, K = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
-net, _ = clean_network(generate_network(nf, 0.0, 0.0, 0), merge_tol=1e-3)
-rve = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=K),
-                 rotation=rotation, cap="macro")
-F0 = np.array([[1.02, 0.0], [0.0, 1.0]])
-r = rve.evaluate(Kinematics(F0[None]), rve.initial_state(1), Want(tangent=False))
-rt = rve.evaluate(Kinematics(F0[None]), r.state, Want(tangent=True))
+scene2 = sys.argv[5] == "scene2"
+if scene2:   # scene 2's micromesh and drive: gel network, H (bilinear mode) and Q
+    net, _ = clean_network(generate_network(nf, 0.3, 88.0, 1), merge_tol=1e-3)
+    rve = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=K),
+                     rotation=rotation, cap="macro", averaging_length=0.1)
+    F0 = np.array([[1.05, 0.0], [0.0, 0.99]])
+    H0 = np.zeros((1, 2, 2, 2)); H0[0, 0, 0, 1] = H0[0, 0, 1, 0] = 0.05
+else:
+    net, _ = clean_network(generate_network(nf, 0.0, 0.0, 0), merge_tol=1e-3)
+    rve = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=K),
+                     rotation=rotation, cap="macro")
+    F0 = np.array([[1.02, 0.0], [0.0, 1.0]])
+    H0 = None
+want = Want(tangent=True, Q=scene2)
+r = rve.evaluate(Kinematics(F0[None], H0), rve.initial_state(1), Want(tangent=False))
+rt = rve.evaluate(Kinematics(F0[None], H0), r.state, want)
 state = rt.state.take(np.zeros(n, int))
 F = F0[None] + np.random.default_rng(1).uniform(-1e-3, 1e-3, (n, 2, 2))
+H = None if H0 is None else np.repeat(H0, n, axis=0)
 c0 = time.process_time()
-resp = rve.evaluate(Kinematics(F), state, Want(tangent=True))
+resp = rve.evaluate(Kinematics(F, H), state, want)
 cpu = time.process_time() - c0
 print(json.dumps(dict(cpu_s=cpu, ms_per_point=1e3 * cpu / n, state_bytes_per_point=resp.state.nbytes / n,
                       iterations=np.bincount(resp.iterations).tolist(), converged=int(resp.converged.sum()),
@@ -75,6 +89,9 @@ def main(argv=None):
     ap.add_argument("--K", type=float, default=0.01)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--scene2", action="store_true",
+                    help="scene 2's micromesh (κ = 0.3 about 88°, seed 1) and drive: 5 %% "
+                         "extension, H (bilinear mode) and Q, tangent with 12 columns")
     args = ap.parse_args(argv)
     from fe2_dolfinx.provenance import machine_info
     tmp = Path(tempfile.mkdtemp(prefix="fe2_ab_"))
@@ -87,8 +104,9 @@ def main(argv=None):
             for nf in args.sizes:
                 A, B = [], []
                 for _ in range(args.repeats):
-                    A.append(run_child(base, (nf, rot, args.points, args.K)))
-                    B.append(run_child(ROOT, (nf, rot, args.points, args.K)))
+                    drive = "scene2" if args.scene2 else "plain"
+                    A.append(run_child(base, (nf, rot, args.points, args.K, drive)))
+                    B.append(run_child(ROOT, (nf, rot, args.points, args.K, drive)))
                 ma = statistics.median(a["ms_per_point"] for a in A)
                 mb = statistics.median(b["ms_per_point"] for b in B)
                 row = dict(rotation=rot, n_fibrils=nf, baseline_ms_per_point=ma, this_ms_per_point=mb,
@@ -109,7 +127,8 @@ def main(argv=None):
                command=" ".join(sys.argv), machine=machine_info(), baseline=args.baseline,
                commit=subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                                      text=True).stdout.strip(),
-               points=args.points, K=args.K, results=rows,
+               points=args.points, K=args.K, drive="scene2" if args.scene2 else "plain",
+               results=rows,
                load_average=os.getloadavg())
     path = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"bench_warm_ab-{datetime.date.today()}.json"
     path.write_text(json.dumps(rec, indent=1) + "\n")

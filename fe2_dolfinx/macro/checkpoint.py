@@ -54,12 +54,14 @@ def _owned_dofs(u):
 
 
 def _gather(comm, a):
-    """Concatenate the ranks' point-major arrays on rank 0 (None elsewhere). A rank without
-    points of a region holds that region's initial state, whose trailing shape may differ
-    (e.g. the 4-column sensitivities before the first H drive): its empty part is dropped."""
-    parts = comm.gather(np.ascontiguousarray(a), root=0)
-    if comm.rank != 0:
-        return None
+    """The ranks' point-major parts of ``a`` on rank 0 (None elsewhere); see :func:`_join`."""
+    return comm.gather(np.ascontiguousarray(a), root=0)
+
+
+def _join(parts):
+    """Concatenate gathered parts. A rank without points of a region holds that region's
+    initial state, whose trailing shape may differ (e.g. the 4-column sensitivities before the
+    first H drive): its empty part is dropped."""
     full = [p for p in parts if len(p)]
     return np.concatenate(full or parts[:1], axis=0)
 
@@ -108,18 +110,25 @@ class Checkpointer:
             names = comm.bcast(names, root=0)
             for name in names:
                 arrays[f"r{k}.s.{name}"] = _gather(comm, r.committed.arrays[name])
+        err = None
         if comm.rank == 0:
-            meta = dict(format=CHECKPOINT_FORMAT, lam=solver.lam, lam_older=hist["lam_older"],
-                        dlam=hist["dlam"], has_older=u_older is not None,
-                        total_cutbacks=solver.total_cutbacks, mpi_size=comm.size,
-                        regions=[r.name for r in S.coupler.regions],
-                        steps=self.steps(), scene=self.scene)
-            arrays["meta"] = np.array(json.dumps(meta, default=_jsonable))
-            tmp = self.path.with_name(self.path.name + ".tmp.npz")
-            np.savez(tmp, **arrays)
-            os.replace(tmp, self.path)
-            log.debug("checkpoint at lam %.6g written to %s", solver.lam, self.path)
-        comm.barrier()
+            try:
+                arrays = {k: _join(v) for k, v in arrays.items()}
+                meta = dict(format=CHECKPOINT_FORMAT, lam=solver.lam,
+                            lam_older=hist["lam_older"], dlam=hist["dlam"],
+                            has_older=u_older is not None, total_cutbacks=solver.total_cutbacks,
+                            mpi_size=comm.size, regions=[r.name for r in S.coupler.regions],
+                            steps=self.steps(), scene=self.scene)
+                arrays["meta"] = np.array(json.dumps(meta, default=_jsonable))
+                tmp = self.path.with_name(self.path.name + ".tmp.npz")
+                np.savez(tmp, **arrays)
+                os.replace(tmp, self.path)
+                log.debug("checkpoint at lam %.6g written to %s", solver.lam, self.path)
+            except Exception as exc:      # every rank raises together, none waits forever
+                err = f"{type(exc).__name__}: {exc}"
+        err = comm.bcast(err, root=0)
+        if err is not None:
+            raise RuntimeError(f"checkpoint: writing {self.path} failed on rank 0: {err}")
 
 
 def _jsonable(o):
