@@ -58,3 +58,27 @@ def test_demo_case2_tiny_collective(tmp_out):
     s = demo.run_demo(["--tiny", "--out", str(tmp_out / "case2")])
     assert s["ranks"] >= 1
     demo.check(s)                       # same summary on every rank (broadcast)
+
+
+@pytest.mark.mpi
+def test_demo_case2_resumed_equals_uninterrupted(tmp_out):
+    """Stopped after the first step and resumed with --resume: the same forces, probe rows and
+    micromesh snapshots as one uninterrupted run (collective; serial and np2)."""
+    demo = load_demo("demo_case2")
+    whole = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "whole")])
+    demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "first"),
+                   "--set", "load.target=0.25"])
+    rest = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "rest"),
+                          "--resume", str(tmp_out / "first")])
+    demo.check(rest)
+    assert rest["steps"] == whole["steps"]
+    fa = np.loadtxt(tmp_out / "whole" / "forces.csv", delimiter=",", skiprows=1)
+    fb = np.loadtxt(tmp_out / "rest" / "forces.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(fb, fa, rtol=1e-9, atol=1e-10)
+    pa = np.loadtxt(tmp_out / "whole" / "snapshots" / "probe.csv", delimiter=",", skiprows=1)
+    pb = np.loadtxt(tmp_out / "rest" / "snapshots" / "probe.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(pb, pa, rtol=1e-8, atol=1e-10)
+    # every snapshot of the uninterrupted run, plus the stopped run's own last one (step 1)
+    names = {p.name for p in (tmp_out / "whole" / "snapshots").glob("step_*.npz")}
+    got = {p.name for p in (tmp_out / "rest" / "snapshots").glob("step_*.npz")}
+    assert names and got == names | {"step_0001.npz"}
