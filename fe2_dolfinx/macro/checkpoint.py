@@ -176,7 +176,8 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
 
     Sets the displacement, every region's committed (and warm-start) micro state, the solver's
     load, predictor history, next increment and cut-back count. ``scene`` (the current scene
-    input) must equal the stored one apart from the ``output`` table and the load target.
+    record) must have the stored input apart from the ``output`` table and the load target;
+    models built differently from the same input (the code changed) are only warned about.
 
     Returns:
         The metadata (``lam``, ``steps`` — the step records written before, ...).
@@ -191,9 +192,16 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
         path = path / CHECKPOINT_NAME
     meta = read_meta(path)      # every rank reads (small); errors are raised on every rank
     if scene is not None:
-        diff = _scene_difference(meta.get("scene") or {}, scene)
+        saved = meta.get("scene") or {}
+        diff = _scene_difference({"input": saved.get("input", {})}, {"input": scene.get("input", {})})
         if diff:
             raise InputError(f"resume: the checkpoint {str(path)!r} is of another scene: {diff}")
+        # the same input can build other models when the code changed (a new default): allowed,
+        # but said (run.json's provenance records both commits)
+        mdiff = _scene_difference({"models": saved.get("models", [])}, {"models": scene.get("models", [])})
+        if mdiff and comm.rank == 0:
+            log.warning("resume: the micro models differ from the checkpoint's (code changed "
+                        "since?): %s", mdiff)
     names = [r.name for r in S.coupler.regions]
     if meta["regions"] != names:
         raise InputError(f"resume: checkpoint regions {meta['regions']} differ from this run's "

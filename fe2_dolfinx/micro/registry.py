@@ -14,7 +14,8 @@ Network parameters (for "network" and "affine"):
   ("chord" | "energy" | "none"), ``cap`` ("macro" | number | "none"), ``cap_offset``,
   ``theta_barrier``, ``averaging_length`` (macro length units), ``newton`` (dict of
   :class:`~.equilibrium.NewtonOptions` fields), ``q_form`` ("objective" | "paper", network only:
-  ``docs/theory.md`` §5).
+  ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
+  points by the stable state energy minimisation finds next to them; default true).
 """
 from __future__ import annotations
 
@@ -111,7 +112,8 @@ def _parse_cap(cap):
 
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
-                     averaging_length=1.0, newton=None, q_form="objective", base_dir=None):
+                     averaging_length=1.0, newton=None, q_form="objective", leave_saddles=True,
+                     base_dir=None):
     from .equilibrium import NewtonOptions
     from .rve import NetworkRVE
 
@@ -121,7 +123,8 @@ def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6
     _check_keys("newton", newton, {f.name for f in fields(NewtonOptions)})
     return NetworkRVE(net, law=law, angular=spring, rotation=rotation, cap=_parse_cap(cap),
                       cap_offset=float(cap_offset), averaging_length=float(averaging_length),
-                      newton=NewtonOptions(**newton), q_form=q_form)
+                      newton=NewtonOptions(**newton), q_form=q_form,
+                      leave_saddles=bool(leave_saddles))
 
 
 def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,

@@ -99,7 +99,8 @@ def test_stability_of_a_compressed_straight_fibril():
     F = np.array([np.diag([0.97, 1.0]), np.diag([1.05, 1.0])])
     out = {}
     for K in (0.0, 1.0, 10.0):
-        m = NetworkRVE(chain(2), angular=AngularSpring(K=K), rotation="energy", cap=None)
+        m = NetworkRVE(chain(2), angular=AngularSpring(K=K), rotation="energy", cap=None,
+                       leave_saddles=False)          # the verdict on the state Newton found
         r = m.evaluate(Kinematics(F), m.initial_state(2), Want(tangent=True))
         assert r.converged.all()
         out[K] = r.stable
@@ -160,7 +161,8 @@ def test_stable_flag_matches_the_eigenvalues_of_K_ii():
     converged states of a small soft network (K = 0.005) under tension, shear and compression
     (some of which Newton finds at saddle points: the check must see both verdicts)."""
     net = generated(60, seed=2)
-    m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
+                   leave_saddles=False)                 # keep Newton's saddles: both verdicts
     Fs = np.array([np.diag([1.05, 1.0]), [[1.0, 0.05], [0.0, 1.0]], np.diag([0.99, 1.0]),
                    np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98]),
                    np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
@@ -194,3 +196,60 @@ def test_minimize_energy_leaves_a_saddle_for_the_buckled_minimum():
         assert int(np.sum(np.linalg.eigvalsh(m.topo.block_matrix("ii", vals[0]).toarray()) < 0)) == want
     with pytest.raises(Exception, match="chord"):
         minimize_energy(NetworkRVE(chain(2), rotation="chord").mech, x0)
+
+
+def test_leave_saddles_replaces_a_saddle_by_the_buckled_minimum():
+    """leave_saddles: the compressed straight fibril (K = 1, λ = 0.97) that Newton leaves at
+    the straight saddle ends bent and stable, with a lower compressive stress and a tangent
+    that matches central differences on the bent branch (on by default)."""
+    from fe2_dolfinx.micro.equilibrium import NewtonOptions
+    # tight equilibria: the central differences below divide their error by h
+    kw = dict(angular=AngularSpring(K=1.0), rotation="energy", cap=None,
+              newton=NewtonOptions(rtol=1e-13))
+    m0 = NetworkRVE(chain(2), leave_saddles=False, **kw)
+    m1 = NetworkRVE(chain(2), **kw)
+    F = np.diag([0.97, 1.0])[None]
+    r0 = m0.evaluate(Kinematics(F), m0.initial_state(1), Want(tangent=True))
+    r1 = m1.evaluate(Kinematics(F), m1.initial_state(1), Want(tangent=True))
+    assert r0.converged[0] and not r0.stable[0] and r0.info["saddles_left"] == 0
+    assert r1.converged[0] and r1.stable[0] and r1.info["saddles_left"] == 1
+    y0 = r0.state["x"].reshape(-1, 2)[0, 1]
+    y1 = r1.state["x"].reshape(-1, 2)[0, 1]
+    assert abs(y0 - 0.5) < 1e-8 and abs(y1 - 0.5) > 0.02        # straight vs bent
+    assert r1.P[0, 0, 0] < 0 and abs(r1.P[0, 0, 0]) < abs(r0.P[0, 0, 0])
+    # the tangent at the bent state = central differences from it (same branch); error
+    # O(h²) from the third derivative plus rtol·α/h from the equilibria
+    h = 1e-5
+    fd = np.zeros((2, 2, 2, 2))
+    for k in range(2):
+        for L in range(2):
+            dF = np.zeros((1, 2, 2))
+            dF[0, k, L] = h
+            Pp = m1.evaluate(Kinematics(F + dF), r1.state, Want()).P[0]
+            Pm = m1.evaluate(Kinematics(F - dF), r1.state, Want()).P[0]
+            fd[:, :, k, L] = (Pp - Pm) / (2 * h)
+    err = np.abs(r1.dPdF[0] - fd).max() / np.abs(fd).max()
+    assert err <= 1e-7, err         # seen: 1.7e-10
+
+
+def test_leave_saddles_on_a_generated_network():
+    """On the soft 60-fibril network where Newton stops at saddles (test above), every
+    converged point ends stable (checked against dense eigenvalues) and no point is lost."""
+    net = generated(60, seed=2)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None)
+    Fs = np.array([np.diag([0.99, 1.0]), np.diag([0.98, 1.0]), np.diag([1.0, 0.98]),
+                   np.diag([0.98, 0.98]), np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
+    m0 = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
+                    leave_saddles=False)
+    r0 = m0.evaluate(Kinematics(Fs), m0.initial_state(len(Fs)), Want(tangent=True))
+    r = m.evaluate(Kinematics(Fs), m.initial_state(len(Fs)), Want(tangent=True))
+    assert np.sum(r0.converged & ~r0.stable) >= 1                # there were saddles
+    assert r.converged.sum() >= r0.converged.sum()
+    assert np.all(r.stable[r.converged])
+    assert r.info["saddles_left"] == int(np.sum(r0.converged & ~r0.stable & r.converged))
+    topo = m.topo
+    x = m._initial_guess(Fs, None, r.state["theta"], r.state, np.arange(len(Fs)), predictor=False)
+    ev = m.mech.evaluate(x, None, theta_ref=m.state_angles(r.state))
+    vals = (topo.blocks["ii"]["S"] @ ev["K_loc"].T).T
+    for p in np.flatnonzero(r.converged):
+        assert np.linalg.eigvalsh(topo.block_matrix("ii", vals[p]).toarray()).min() > 0, p
