@@ -446,11 +446,11 @@ class NewtonOptions:
         mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
             applied after a singular factorisation; a shift relaxed below it is dropped.
         mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
-            further rejection. 1e-2 rather than the former 1e-6: on the buckling-prone points
-            of scene 2 (500 fibrils, K = 0.005) a small first shift took up to 7 rejected
-            iterations (a factorisation and a full line search each) to reach the useful range
-            ~1; with 1e-2 the same points reach the same states (P within 1e-10) in 20-35 %
-            fewer iterations (``docs/performance.md``).
+            further rejection. 1e-2 took 20-35 % fewer iterations on the buckling-prone points
+            of scene 2 (same states there), but in the FE² runs it led other points to other
+            equilibria between macro iterations and the macro Newton stalled (scene 2,
+            3 × 5 and 9 × 15 meshes, at 14.75 % strain: 6 and 15+ SNES iterations instead of
+            4 and 3); the default stays 1e-6 (``docs/performance.md``).
         xtol: also converged when the Newton correction is below xtol and the residual is below
             sqrt(rtol) · force scale (a residual floor from stiff short-segment springs).
     """
@@ -462,7 +462,7 @@ class NewtonOptions:
     max_dstretch: float = 0.2
     ls_max: int = 8
     mu0: float = 1e-8
-    mu_reject: float = 1e-2
+    mu_reject: float = 1e-6
     xtol: float = 1e-12
 
 
