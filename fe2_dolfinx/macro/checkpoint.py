@@ -198,10 +198,13 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
             raise InputError(f"resume: the checkpoint {str(path)!r} is of another scene: {diff}")
         # the same input can build other models when the code changed (a new default): allowed,
         # but said (run.json's provenance records both commits)
-        mdiff = _scene_difference({"models": saved.get("models", [])}, {"models": scene.get("models", [])})
-        if mdiff and comm.rank == 0:
-            log.warning("resume: the micro models differ from the checkpoint's (code changed "
-                        "since?): %s", mdiff)
+        for k, (a, b) in enumerate(zip(saved.get("models", []), scene.get("models", []))):
+            ra, rb = str(a.get("repr", "")), str(b.get("repr", ""))
+            if ra != rb and comm.rank == 0:
+                i = next((j for j, (x, y) in enumerate(zip(ra, rb)) if x != y), min(len(ra), len(rb)))
+                log.warning("resume: region %d's micro model differs from the checkpoint's (code "
+                            "changed since?): ...%s... here, ...%s... there", k,
+                            rb[max(0, i - 30):i + 40], ra[max(0, i - 30):i + 40])
     names = [r.name for r in S.coupler.regions]
     if meta["regions"] != names:
         raise InputError(f"resume: checkpoint regions {meta['regions']} differ from this run's "
