@@ -49,8 +49,9 @@ Y_MAX = 6e4
 FALLBACK_CHUNK = 16
 #: ``leave_saddles``: size of the random push off a saddle (fraction of the mean segment
 #: length; the energy falls along a negative-curvature direction from any push with a component
-#: along it, and 1e-3 of a segment is far above round-off yet far below a buckling amplitude)
-#: and the seed of its generator (the same push at every call: results are reproducible)
+#: along it, and 1e-3 of a segment is far above round-off yet far below a buckling amplitude;
+#: 10 and 100 times smaller where it would take a segment past its angular neighbour) and the
+#: seed of its generator (the same push at every call: results are reproducible)
 SADDLE_KICK = 1e-3
 SADDLE_SEED = 20261215
 
@@ -417,11 +418,20 @@ class NetworkRVE:
             return x, dxi, dfb, g, stable
         topo = self.topo
         rng = np.random.default_rng(SADDLE_SEED)      # reproducible: same answer every call
-        kick = SADDLE_KICK * float(np.mean(topo.L0))
-        xs = x[idx].copy()
-        xs[:, topo.fnodes] += kick * rng.uniform(-1.0, 1.0, xs[:, topo.fnodes].shape)
-        sub = minimize_energy(self.mech, xs, None if cap is None else cap[idx], self.newton,
-                              theta_ref=eq.theta[idx])
+        push = rng.uniform(-1.0, 1.0, x[idx][:, topo.fnodes].shape)
+        kick = np.full(len(idx), SADDLE_KICK * float(np.mean(topo.L0)))
+        capi = None if cap is None else cap[idx]
+        # a push that takes a segment past its angular neighbour (a tiny angle near the
+        # barrier) is an invalid start: tried again 10 and 100 times smaller
+        for _ in range(3):
+            xs = x[idx].copy()
+            xs[:, topo.fnodes] += kick[:, None, None] * push
+            gs = self.mech.evaluate(xs, capi, need_K=False, theta_ref=eq.theta[idx])["g"]
+            bad = ~np.all(np.isfinite(gs), axis=1)
+            if not np.any(bad):
+                break
+            kick[bad] *= 0.1
+        sub = minimize_energy(self.mech, xs, capi, self.newton, theta_ref=eq.theta[idx])
         ok = np.flatnonzero(sub.converged)
         if len(ok):
             pts = idx[ok]

@@ -253,3 +253,31 @@ def test_leave_saddles_on_a_generated_network():
     vals = (topo.blocks["ii"]["S"] @ ev["K_loc"].T).T
     for p in np.flatnonzero(r.converged):
         assert np.linalg.eigvalsh(topo.block_matrix("ii", vals[p]).toarray()).min() > 0, p
+
+
+def test_leave_saddles_retries_a_push_that_crosses_segments(monkeypatch):
+    """A push large enough to take segments past their angular neighbours (an invalid start for
+    the minimisation) is retried 10 and 100 times smaller: with a push of 0.5 mean segment
+    lengths (invalid at some of the saddles, checked) the points still leave their saddles
+    (seen on 500-fibril networks of scene 2 with the default push, at pairs with tiny angles)."""
+    import fe2_dolfinx.micro.rve as R
+    net = generated(60, seed=2)
+    kw = dict(angular=AngularSpring(K=0.005), rotation="energy", cap=None)
+    Fs = np.array([np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98])])
+    m0 = NetworkRVE(net, leave_saddles=False, **kw)
+    r0 = m0.evaluate(Kinematics(Fs), m0.initial_state(len(Fs)), Want(tangent=True))
+    sad = np.flatnonzero(r0.converged & ~r0.stable)
+    assert len(sad) >= 1
+    # the first push at 0.5 mean segment lengths is invalid somewhere
+    topo = m0.topo
+    x = m0._initial_guess(Fs, None, r0.state["theta"], r0.state, np.arange(len(Fs)), predictor=False)
+    push = np.random.default_rng(R.SADDLE_SEED).uniform(-1.0, 1.0, x[sad][:, topo.fnodes].shape)
+    xs = x[sad].copy()
+    xs[:, topo.fnodes] += 0.5 * np.mean(topo.L0) * push
+    g = m0.mech.evaluate(xs, None, need_K=False, theta_ref=m0.state_angles(r0.state)[sad])["g"]
+    assert np.any(~np.all(np.isfinite(g), axis=1))
+    monkeypatch.setattr(R, "SADDLE_KICK", 0.5)
+    m = NetworkRVE(net, **kw)
+    r = m.evaluate(Kinematics(Fs), m.initial_state(len(Fs)), Want(tangent=True))
+    assert r.info["saddles_left"] == len(sad)
+    assert np.all(r.stable[r.converged]) and r.converged.sum() >= r0.converged.sum()
