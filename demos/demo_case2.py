@@ -73,10 +73,9 @@ def parse(argv=None):
     p.add_argument("--model", choices=("network", "affine"), default="network")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    help="any further scene override KEY=VALUE")
-    p.add_argument("--keep-saddles", action="store_true",
-                   help="keep the micro saddle points Newton converges to (reported "
-                        "unstable) instead of replacing them by the stable state next to them "
-                        "(energy rotation; NetworkRVE.leave_saddles)")
+    p.add_argument("--leave-saddles", action="store_true",
+                   help="replace the micro saddle points Newton converges to by the stable "
+                        "state next to them (energy rotation; NetworkRVE.leave_saddles)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--resume", default=None, metavar="RUN",
                    help="go on from the checkpoint of an earlier run of the same scene (its "
@@ -108,8 +107,8 @@ def scene_overrides(a) -> tuple[str, list]:
         ov += ["regions[0].model=affine", "physics.use_Q=false", "physics.higher_order=false"]
     else:
         ov += [f"regions[0].params.K={pr['K']}", f"regions[0].params.rotation=\"{pr['rotation']}\""]
-        if a.keep_saddles:
-            ov.append("regions[0].params.leave_saddles=false")
+        if a.leave_saddles:
+            ov.append("regions[0].params.leave_saddles=true")
     return size, ov + list(a.overrides)
 
 

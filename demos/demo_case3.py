@@ -71,10 +71,9 @@ def parse(argv=None):
     p.add_argument("--K", type=float, default=None)
     p.add_argument("--rotation", choices=("chord", "energy"), default=None)
     p.add_argument("--extension", type=float, default=None, help="grip displacement (mm)")
-    p.add_argument("--keep-saddles", action="store_true",
-                   help="keep the micro saddle points Newton converges to (reported "
-                        "unstable) instead of replacing them by the stable state next to them "
-                        "(energy rotation; NetworkRVE.leave_saddles)")
+    p.add_argument("--leave-saddles", action="store_true",
+                   help="replace the micro saddle points Newton converges to by the stable "
+                        "state next to them (energy rotation; NetworkRVE.leave_saddles)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--resume", default=None, metavar="RUN",
                    help="go on from the checkpoints of an earlier run (its top folder, holding "
@@ -107,8 +106,8 @@ def overrides(a, kind: str) -> tuple[str, list]:
                f"mean_angle = {mu}, seed = {seed + a.seed_offset} }}",
                f"regions[{i}].params.K={pr['K']}",
                f"regions[{i}].params.rotation=\"{pr['rotation']}\""]
-        if a.keep_saddles:
-            ov.append(f"regions[{i}].params.leave_saddles=false")
+        if a.leave_saddles:
+            ov.append(f"regions[{i}].params.leave_saddles=true")
     return size, ov
 
 

@@ -15,7 +15,7 @@ Network parameters (for "network" and "affine"):
   ``theta_barrier``, ``averaging_length`` (macro length units), ``newton`` (dict of
   :class:`~.equilibrium.NewtonOptions` fields), ``q_form`` ("objective" | "paper", network only:
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
-  points by the stable state energy minimisation finds next to them; default true).
+  points by the stable state energy minimisation finds next to them; default false).
 """
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ def _parse_cap(cap):
 
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
-                     averaging_length=1.0, newton=None, q_form="objective", leave_saddles=True,
+                     averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
                      base_dir=None):
     from .equilibrium import NewtonOptions
     from .rve import NetworkRVE

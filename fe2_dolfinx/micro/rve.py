@@ -137,11 +137,14 @@ class NetworkRVE:
             (:func:`~.equilibrium.minimize_energy`); the stable state found replaces the
             saddle (with a fresh factorisation for its tangent and inertia), else the saddle is
             kept and reported unstable. Only when the tangent is asked for (the inertia comes
-            with it). Default True: a saddle is not a state a network under load stays in
-            (any imperfection takes it off). On the reduced Case 3 (3 × 3, 80 fibrils) it
-            left every one of up to 17 saddle points per step at about the same cost
-            (21-27 s per sample either way), forces within 0.15 %; False reports saddles
-            without repairing them (``docs/theory.md`` §6).
+            with it). Default False (opt-in): a saddle is not a state a network under load
+            stays in, and on the reduced Case 3 (3 × 3, 80 fibrils) leaving them cost nothing
+            (every one of up to 17 saddle points per step left, 21-27 s per sample either way,
+            forces within 0.15 %); but the micro response then jumps between branches from one
+            macro iteration to the next, and on scene 2 (3 × 5 × 500 fibrils) one load step
+            needed 12 SNES iterations instead of 3 (residual bouncing at 1e-7; forces 0.03 %
+            apart). Off, saddles are reported (``MicroResponse.stable``), not repaired
+            (``docs/theory.md`` §2).
     """
 
     network: Network
@@ -157,7 +160,7 @@ class NetworkRVE:
     q_form: str = "objective"
     max_substeps: int = 8
     batch_size: int = 64
-    leave_saddles: bool = True
+    leave_saddles: bool = False
     name: str = "network"
 
     supports_Q = True

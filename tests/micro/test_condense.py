@@ -201,13 +201,13 @@ def test_minimize_energy_leaves_a_saddle_for_the_buckled_minimum():
 def test_leave_saddles_replaces_a_saddle_by_the_buckled_minimum():
     """leave_saddles: the compressed straight fibril (K = 1, λ = 0.97) that Newton leaves at
     the straight saddle ends bent and stable, with a lower compressive stress and a tangent
-    that matches central differences on the bent branch (on by default)."""
+    that matches central differences on the bent branch (off by default)."""
     from fe2_dolfinx.micro.equilibrium import NewtonOptions
     # tight equilibria: the central differences below divide their error by h
     kw = dict(angular=AngularSpring(K=1.0), rotation="energy", cap=None,
               newton=NewtonOptions(rtol=1e-13))
-    m0 = NetworkRVE(chain(2), leave_saddles=False, **kw)
-    m1 = NetworkRVE(chain(2), **kw)
+    m0 = NetworkRVE(chain(2), **kw)
+    m1 = NetworkRVE(chain(2), leave_saddles=True, **kw)
     F = np.diag([0.97, 1.0])[None]
     r0 = m0.evaluate(Kinematics(F), m0.initial_state(1), Want(tangent=True))
     r1 = m1.evaluate(Kinematics(F), m1.initial_state(1), Want(tangent=True))
@@ -236,7 +236,8 @@ def test_leave_saddles_on_a_generated_network():
     """On the soft 60-fibril network where Newton stops at saddles (test above), every
     converged point ends stable (checked against dense eigenvalues) and no point is lost."""
     net = generated(60, seed=2)
-    m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
+                   leave_saddles=True)
     Fs = np.array([np.diag([0.99, 1.0]), np.diag([0.98, 1.0]), np.diag([1.0, 0.98]),
                    np.diag([0.98, 0.98]), np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
     m0 = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
@@ -277,7 +278,7 @@ def test_leave_saddles_retries_a_push_that_crosses_segments(monkeypatch):
     g = m0.mech.evaluate(xs, None, need_K=False, theta_ref=m0.state_angles(r0.state)[sad])["g"]
     assert np.any(~np.all(np.isfinite(g), axis=1))
     monkeypatch.setattr(R, "SADDLE_KICK", 0.5)
-    m = NetworkRVE(net, **kw)
+    m = NetworkRVE(net, leave_saddles=True, **kw)
     r = m.evaluate(Kinematics(Fs), m.initial_state(len(Fs)), Want(tangent=True))
     assert r.info["saddles_left"] == len(sad)
     assert np.all(r.stable[r.converged]) and r.converged.sum() >= r0.converged.sum()
