@@ -52,12 +52,16 @@ test-serial:
 	$(PYTHON) -m pytest $(PYTEST_ARGS)
 
 # pytest exit code 5 = no tests collected: accepted here only, while no mpi tests exist yet.
+# MPI_TIMEOUT: an exception on one rank inside a collective leaves the other rank waiting for
+# ever (MPI busy-waits); the stage takes < 1 min, so after MPI_TIMEOUT seconds it is stopped.
+MPI_TIMEOUT ?= 1200
 test-mpi:
 	@set +e; \
 	echo "$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m \"$(MPI_MARKERS)\" -p no:cacheprovider -q --color=no"; \
-	$(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "$(MPI_MARKERS)" -p no:cacheprovider -q --color=no $(PYTEST_ARGS); \
+	timeout --kill-after=30 $(MPI_TIMEOUT) $(MPIRUN) $(PYTHON) -m pytest $(MPI_TEST_DIRS) -m "$(MPI_MARKERS)" -p no:cacheprovider -q --color=no $(PYTEST_ARGS); \
 	rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-mpi: no tests marked mpi were collected (none exist yet): stage passes"; exit 0; fi; \
+	if [ $$rc -eq 124 ]; then echo "make test-mpi: stopped after $(MPI_TIMEOUT) s (a rank left waiting in a collective after another failed?)"; fi; \
 	exit $$rc
 
 test-slow: setup
