@@ -109,6 +109,19 @@ def test_cli_runs_scene(tmp_out):
     assert rec["status"] == "completed" and rec["mpi_size"] == MPI.COMM_WORLD.size
     assert len(rec["steps"]) == len(rows)
     assert (out / "fields.xdmf").is_file()
+    # --resume from the finished run's checkpoint into a new folder: nothing left to do, the
+    # whole path is carried over; into the old folder: refused with exit code 2
+    out2 = tmp_out / "run2"
+    try:
+        assert main(["run", str(p), "--out", str(out2), "--resume", str(out)]) == 0
+        assert main(["run", str(p), "--out", str(out), "--resume", str(out)]) == 2
+    finally:
+        root.handlers[:] = saved[0]
+        root.setLevel(saved[1])
+        pkg.setLevel(saved[2])
+    MPI.COMM_WORLD.barrier()
+    assert list(csv.DictReader(open(out2 / "forces.csv"))) == rows
+    assert json.load(open(out2 / "run.json"))["resumed_from"]["after_step"] == len(rows)
 
 
 def _scene_text():
