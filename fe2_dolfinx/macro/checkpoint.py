@@ -35,7 +35,8 @@ from ..micro.protocol import ArrayState
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Checkpointer", "load_checkpoint", "CHECKPOINT_FORMAT", "CHECKPOINT_NAME"]
+__all__ = ["Checkpointer", "load_checkpoint", "checkpoint_path", "read_meta",
+           "CHECKPOINT_FORMAT", "CHECKPOINT_NAME"]
 
 CHECKPOINT_FORMAT = "fe2-checkpoint-1"
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -139,11 +140,15 @@ def _jsonable(o):
     return str(o)
 
 
+def checkpoint_path(path) -> Path:
+    """The checkpoint file of ``path``: the file itself, or ``checkpoint.npz`` in a run folder."""
+    path = Path(path)
+    return path / CHECKPOINT_NAME if path.is_dir() else path
+
+
 def read_meta(path) -> dict:
     """The checkpoint's metadata (not collective; any rank may call it)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / CHECKPOINT_NAME
+    path = checkpoint_path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
@@ -187,9 +192,7 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
     """
     from .build import bounding_box
     comm = S.msh.comm
-    path = Path(path)
-    if path.is_dir():
-        path = path / CHECKPOINT_NAME
+    path = checkpoint_path(path)
     meta = read_meta(path)      # every rank reads (small); errors are raised on every rank
     if scene is not None:
         saved = meta.get("scene") or {}
@@ -212,9 +215,7 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
     lo, hi = bounding_box(S.msh)
     scale = float(np.max(hi - lo))
     with np.load(path, allow_pickle=False) as z:
-        X, u = _owned_dofs(S.u)
         V = S.u.function_space
-        bs = V.dofmap.index_map_bs
         Xall = V.tabulate_dof_coordinates()[:, :2]     # owned and ghost dofs
         j = _match(z["dof_x"], Xall, scale, "displacement nodes")
         S.u.x.array[:] = z["u"][j].reshape(-1)
@@ -228,9 +229,11 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
             if set(arr) != have:
                 raise InputError(f"resume: region {r.name!r}: checkpoint state arrays "
                                  f"{sorted(arr)} differ from the model's {sorted(have)}")
+            # per point, the first axis is the micromesh's size (nodes, pairs): another
+            # network shows there; later axes may grow with the drive (e.g. H columns)
             for key, a in arr.items():
                 want = r.committed.arrays[key]
-                if a.shape[1:] != want.shape[1:] and not (key == "Y" and a.ndim == want.ndim):
+                if a.ndim != want.ndim or a.shape[1:2] != want.shape[1:2]:
                     raise InputError(f"resume: region {r.name!r}: state array {key!r} has shape "
                                      f"{a.shape[1:]} per point, the model's {want.shape[1:]}")
             st = ArrayState(len(r.points), arr)
@@ -252,7 +255,6 @@ def _scene_difference(saved: dict, now: dict) -> str:
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
         d.get("input", {}).get("load", {}).pop("target", None)
-        d.pop("file", None)
         return d
 
     a, b = strip(saved), strip(now)

@@ -142,15 +142,14 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
     """
     limit_heap_fragmentation()
     from ..errors import InputError
-    from ..macro.checkpoint import CHECKPOINT_NAME, Checkpointer, load_checkpoint, read_meta
+    from ..macro.checkpoint import Checkpointer, checkpoint_path, load_checkpoint, read_meta
     from ..macro.io import RunWriter
     out = scene.tables["output"]
     outdir = Path(outdir or scene.output_dir())
     record = _scene_record(scene)
     meta = None
     if resume is not None:
-        resume = Path(resume)
-        ck = resume / CHECKPOINT_NAME if resume.is_dir() else resume
+        ck = checkpoint_path(resume)
         if ck.parent.resolve() == outdir.resolve():
             raise InputError(f"resume: the output folder {str(outdir)!r} is the folder of the "
                              f"checkpoint; give the resumed run a new folder (nothing written "
