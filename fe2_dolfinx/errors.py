@@ -26,3 +26,12 @@ class MicroFailure(FE2Error):
 
 class LoadStepError(FE2Error):
     """The load-step cut-back budget is spent; the last converged state was written."""
+
+
+class RankError(FE2Error, RuntimeError):
+    """Another MPI rank raised inside local work that is followed by a collective call.
+
+    Raised on the ranks that did not raise themselves (the rank that did re-raises its own
+    exception), so that no rank is left waiting in the collective; the message names the
+    rank(s) and their exception.
+    """

@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..micro.protocol import ArrayState
+from .collective import together
 
 log = logging.getLogger(__name__)
 
@@ -111,9 +112,8 @@ class Checkpointer:
             names = comm.bcast(names, root=0)
             for name in names:
                 arrays[f"r{k}.s.{name}"] = _gather(comm, r.committed.arrays[name])
-        err = None
-        if comm.rank == 0:
-            try:
+        with together(comm, f"writing the checkpoint {str(self.path)!r}"):
+            if comm.rank == 0:
                 arrays = {k: _join(v) for k, v in arrays.items()}
                 meta = dict(format=CHECKPOINT_FORMAT, lam=solver.lam,
                             lam_older=hist["lam_older"], dlam=hist["dlam"],
@@ -125,11 +125,6 @@ class Checkpointer:
                 np.savez(tmp, **arrays)
                 os.replace(tmp, self.path)
                 log.debug("checkpoint at lam %.6g written to %s", solver.lam, self.path)
-            except Exception as exc:      # every rank raises together, none waits forever
-                err = f"{type(exc).__name__}: {exc}"
-        err = comm.bcast(err, root=0)
-        if err is not None:
-            raise RuntimeError(f"checkpoint: writing {self.path} failed on rank 0: {err}")
 
 
 def _jsonable(o):

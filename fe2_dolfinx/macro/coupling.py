@@ -32,6 +32,7 @@ import ufl
 from .._platform import release_free_memory
 from ..micro.protocol import Kinematics, MicroModel, MicroResponse, Want
 from . import _compat
+from .collective import together
 from .forms import make_fields
 from .quadrature import QuadratureRule
 
@@ -184,7 +185,7 @@ class Coupler:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, tangent: bool) -> bool:
-        """Make the fields current for the present ``u``. Not collective except the scatter.
+        """Make the fields current for the present ``u``.
 
         Args:
             tangent: also fill the tangent fields.
@@ -192,7 +193,12 @@ class Coupler:
         Returns:
             Local success: False if any owned point failed (the caller poisons the residual).
 
-        Collective: the field ``scatter_forward`` calls.
+        Raises:
+            An exception raised by a micro model on this rank (re-raised after the others have
+            been told), :class:`~fe2_dolfinx.errors.RankError` where it was raised on another.
+
+        Collective: whether the memo holds (every rank re-evaluates or none), whether a model
+        raised (:func:`.collective.together`), the field ``scatter_forward`` calls.
         """
         with self.timings("other"):
             F, H = self.kinematics()
@@ -200,10 +206,28 @@ class Coupler:
         m = self._memo
         same = (m is not None and np.array_equal(F, m.F)
                 and (H is None or np.array_equal(H, m.H)))
-        if same and (m.tangent or not tangent):
+        hit = same and (m.tangent or not tangent)
+        if self.comm.allreduce(int(not hit)) == 0:     # all ranks or none skip the collectives
             return m.ok
         want = Want(tangent=tangent, Q=self.use_Q, extras=False)
         self.stats.evaluations += 1
+        with together(self.comm, "micro model evaluation"):
+            responses = self._evaluate_regions(F, H, m if same else None, want, tangent)
+        with self.timings("other"):
+            ok = all(bool(np.all(resp.converged)) for resp in responses)
+            self._fill(responses, tangent)
+        with self.timings("communication"):
+            for f in self.fields.values():
+                f.x.scatter_forward()
+        self._memo = _Memo(F, H, responses, tangent, ok)
+        with self.timings("other"):
+            release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
+        return ok
+
+    def _evaluate_regions(self, F, H, memo, want: Want, tangent: bool) -> list[MicroResponse]:
+        """Every region's micro response at (F, H); from the memo's states where given (same
+        iterate, tangent now wanted). Local."""
+        m, same = memo, memo is not None
         responses = []
         for r in self.regions:
             kin = Kinematics(F[r.points], None if H is None else H[r.points])
@@ -224,16 +248,7 @@ class Coupler:
             if self.warm_start == "latest":
                 r.start = _merge(r.start, resp)
             responses.append(resp)
-        with self.timings("other"):
-            ok = all(bool(np.all(resp.converged)) for resp in responses)
-            self._fill(responses, tangent)
-        with self.timings("communication"):
-            for f in self.fields.values():
-                f.x.scatter_forward()
-        self._memo = _Memo(F, H, responses, tangent, ok)
-        with self.timings("other"):
-            release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
-        return ok
+        return responses
 
     def _fill(self, responses: list, tangent: bool) -> None:
         n = self.rule.n_own
@@ -280,7 +295,7 @@ class Coupler:
         Evaluates with ``want.extras`` from the memo's trial states when extras are asked (a
         network RVE converges in 0 iterations). Returns ``F``, ``P``, ``cauchy`` and, where the
         models provide them, ``Q`` and each extras key (NaN at points of models without it).
-        Not collective.
+        Collective (:meth:`evaluate`, and raising together when extras are evaluated).
         """
         self.evaluate(tangent=False)
         m = self._memo
@@ -289,11 +304,12 @@ class Coupler:
         responses = m.responses
         if extras:
             responses = []
-            for r, resp in zip(self.regions, m.responses):
-                kin = Kinematics(m.F[r.points], None if m.H is None else m.H[r.points])
-                with self.timings("micro"):
-                    responses.append(r.model.evaluate(
-                        kin, resp.state, Want(tangent=False, Q=self.use_Q, extras=True)))
+            with together(self.comm, "micro model evaluation (output extras)"):
+                for r, resp in zip(self.regions, m.responses):
+                    kin = Kinematics(m.F[r.points], None if m.H is None else m.H[r.points])
+                    with self.timings("micro"):
+                        responses.append(r.model.evaluate(
+                            kin, resp.state, Want(tangent=False, Q=self.use_Q, extras=True)))
         for r, resp in zip(self.regions, responses):
             out["P"][r.points] = resp.P
             if resp.Q is not None:

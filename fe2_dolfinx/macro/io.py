@@ -27,6 +27,7 @@ from dolfinx import fem
 
 from . import _compat
 from .build import FE2Setup, bounding_box
+from .collective import together
 
 log = logging.getLogger(__name__)
 
@@ -105,9 +106,9 @@ class RunWriter:
         self.S, self.comm = S, S.msh.comm
         self.outdir = Path(outdir)
         self.rank0 = self.comm.rank == 0
-        if self.rank0:
-            self.outdir.mkdir(parents=True, exist_ok=True)
-        self.comm.barrier()
+        with together(self.comm, f"creating the output folder {str(self.outdir)!r}"):
+            if self.rank0:
+                self.outdir.mkdir(parents=True, exist_ok=True)
         self.extras, self.every = bool(extras), max(1, int(every))
         self.t0 = time.perf_counter()
         self.record = {"scene": scene or {}, "provenance": provenance() if self.rank0 else {},
@@ -126,18 +127,23 @@ class RunWriter:
         self._csv = None
         self._csv_writer = None
         self._grips = [g.name for g in S.problem.grips]
-        if self.rank0:
-            self._csv = open(self.outdir / "forces.csv", "w", newline="")
-            self._csv_writer = csv.writer(self._csv)
-            head = ["step", "load"]
-            for g in self._grips:
-                head += [f"{g}_ux", f"{g}_uy", f"{g}_Rx", f"{g}_Ry"]
-            head += ["snes_iterations", "micro_iterations", "micro_failures", "micro_unstable",
-                     "cutbacks", "q_ratio"]
-            self._csv_writer.writerow(head)
-            for d in previous_steps:
-                self._csv_writer.writerow(self._csv_row(d))
-            self._csv.flush()
+        with together(self.comm, "opening forces.csv"):
+            if self.rank0:
+                self._open_csv(previous_steps)
+
+    def _open_csv(self, previous_steps) -> None:
+        """Open forces.csv and write its header and the carried-over rows (rank 0)."""
+        self._csv = open(self.outdir / "forces.csv", "w", newline="")
+        self._csv_writer = csv.writer(self._csv)
+        head = ["step", "load"]
+        for g in self._grips:
+            head += [f"{g}_ux", f"{g}_uy", f"{g}_Rx", f"{g}_Ry"]
+        head += ["snes_iterations", "micro_iterations", "micro_failures", "micro_unstable",
+                 "cutbacks", "q_ratio"]
+        self._csv_writer.writerow(head)
+        for d in previous_steps:
+            self._csv_writer.writerow(self._csv_row(d))
+        self._csv.flush()
 
     # ------------------------------------------------------------------ hooks
     def on_step(self, solver, rec) -> None:
@@ -150,9 +156,10 @@ class RunWriter:
         d = rec.to_dict()
         d["q_ratio"] = qr
         self.record["steps"].append(d)
-        if self.rank0:
-            self._csv_writer.writerow(self._csv_row(d))
-            self._csv.flush()
+        with together(self.comm, "writing forces.csv"):
+            if self.rank0:
+                self._csv_writer.writerow(self._csv_row(d))
+                self._csv.flush()
         self._write_json()
 
     def _csv_row(self, d: dict) -> list:
@@ -195,11 +202,12 @@ class RunWriter:
         self.record["wall_s"] = time.perf_counter() - self.t0
         tm = self.S.coupler.timings.snapshot()
         self.record["timings_per_rank"] = self.comm.allgather(tm)
-        if self.rank0:
-            tmp = self.outdir / "run.json.tmp"
-            with open(tmp, "w") as f:
-                json.dump(self.record, f, indent=1, default=_jsonable)
-            os.replace(tmp, self.outdir / "run.json")
+        with together(self.comm, "writing run.json"):
+            if self.rank0:
+                tmp = self.outdir / "run.json.tmp"
+                with open(tmp, "w") as f:
+                    json.dump(self.record, f, indent=1, default=_jsonable)
+                os.replace(tmp, self.outdir / "run.json")
 
     def _dg0_function(self, name: str, shape: tuple):
         if name not in self._dg0:

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..micro.protocol import Kinematics, Want
+from .collective import together
 
 log = logging.getLogger(__name__)
 
@@ -195,18 +196,27 @@ class MicroSnapshots:
                 arr[mine] = self._nodes(r, self.cell_pos[mine], F, H).astype(np.float32)
             loc[f"rve_{r.name}"] = arr
         parts = comm.gather(loc, root=0)
-        if comm.rank == 0:
-            out = {key: np.concatenate([p[key] for p in parts]) for key in loc}
-            order = np.lexsort((out["mid"][:, 0], out["mid"][:, 1]))
-            out = {key: v[order] for key, v in out.items()}
-            np.savez_compressed(self.outdir / f"step_{step:04d}.npz", load=load, step=step,
-                                regions=np.array([r.name for r in c.regions]), **out)
+        with together(comm, "writing a micromesh snapshot"):
+            if comm.rank == 0:
+                out = {key: np.concatenate([p[key] for p in parts]) for key in loc}
+                order = np.lexsort((out["mid"][:, 0], out["mid"][:, 1]))
+                out = {key: v[order] for key, v in out.items()}
+                np.savez_compressed(self.outdir / f"step_{step:04d}.npz", load=load, step=step,
+                                    regions=np.array([r.name for r in c.regions]), **out)
         self.saved.append(step)
-        comm.barrier()
 
     def _write_probe(self, rec, F, H):
-        comm, c = self.comm, self.coupler
-        row = None
+        comm, row = self.comm, None
+        with together(comm, "micro model evaluation (probe)"):
+            row = self._probe_row(F, H)
+        row = comm.bcast(row, root=self.probe_rank)
+        with together(comm, "writing probe.csv"):
+            if comm.rank == 0:
+                self._append_probe(rec, row)
+
+    def _probe_row(self, F, H):
+        """The probe cell's Gauss-point mean of the models' scalar extras (None off its rank)."""
+        c, row = self.coupler, None
         if self.probe_cell is not None:
             nq = self.rule.nq
             pts = self.probe_cell * nq + np.arange(nq)
@@ -227,18 +237,18 @@ class MicroSnapshots:
                         for a, (i, j) in zip(("xx", "xy", "yy"), ((0, 0), (0, 1), (1, 1))):
                             vals.setdefault(f"Omega_{a}", []).extend(v[:, i, j].tolist())
             row = {k: float(np.mean(v)) for k, v in sorted(vals.items())}
-        row = comm.bcast(row, root=self.probe_rank)
-        if comm.rank == 0:
-            new = self._csv is None
-            if new:
-                self.outdir.mkdir(parents=True, exist_ok=True)
-                self._keys = list(row)
-                self._csv = open(self.outdir / "probe.csv", "w", newline="")
-                w = csv.writer(self._csv)
-                w.writerow(["step", "load", "probe_x", "probe_y"] + self._keys)
+        return row
+
+    def _append_probe(self, rec, row) -> None:
+        if self._csv is None:
+            self.outdir.mkdir(parents=True, exist_ok=True)
+            self._keys = list(row)
+            self._csv = open(self.outdir / "probe.csv", "w", newline="")
             w = csv.writer(self._csv)
-            w.writerow([rec.step, rec.load] + self.probe_mid + [row.get(k, "") for k in self._keys])
-            self._csv.flush()
+            w.writerow(["step", "load", "probe_x", "probe_y"] + self._keys)
+        w = csv.writer(self._csv)
+        w.writerow([rec.step, rec.load] + self.probe_mid + [row.get(k, "") for k in self._keys])
+        self._csv.flush()
 
     def close(self) -> None:
         if self._csv is not None:
