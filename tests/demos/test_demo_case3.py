@@ -1,8 +1,11 @@
 """demos/demo_case3.py (scene 3, Case 3: normal, wound, mixed) at its --tiny size: runs, writes
-its figures, passes its own checks (every step of every run converged, grip forces monotone).
+its figures, passes its own checks (every step of every run converged, grip forces monotone),
+and is reproducible: the same seeds give the same forces (another seed does not), on any
+number of ranks.
 
-Serial: the demo as a script in a subprocess. Under ``mpirun -n 2`` (``mpi``): the demo function
-in-process on every rank (collective).
+Serial: the demo as a script in a subprocess, and in-process runs compared. Under
+``mpirun -n 2`` (``mpi``): the demo function in-process on every rank (collective), compared
+with the same sample run on one rank.
 """
 from __future__ import annotations
 
@@ -11,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("dolfinx")
@@ -41,6 +45,41 @@ def test_demo_case3_tiny_script(tmp_path):
 def test_demo_case3_tiny_collective(tmp_out):
     # all three, mixed included: with the 3 x 3 tiny mesh one of 2 ranks owns no wound cell,
     # so this also covers a region with zero owned points on a rank
+    from mpi4py import MPI
     demo = load_demo("demo_case3")
     s = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "case3")])
     demo.check(s)
+    # the same sample on one rank (each rank its own copy): same steps, same forces
+    one = tmp_out / f"case3_self{MPI.COMM_WORLD.rank}"
+    demo.run_demo(["--tiny", "--no-plots", "--only", "normal", "--out", str(one)],
+                  comm=MPI.COMM_SELF)
+    fw, fs = _forces(tmp_out / "case3" / "normal"), _forces(one / "normal")
+    assert fw.shape == fs.shape
+    np.testing.assert_allclose(fw[:, 1], fs[:, 1], rtol=0, atol=1e-12)      # loads
+    scale = np.abs(fs[:, 2:10]).max()
+    assert np.abs(fw[:, 2:10] - fs[:, 2:10]).max() <= RANK_RTOL * scale
+
+
+def _forces(folder):
+    return np.loadtxt(Path(folder) / "forces.csv", delimiter=",", skiprows=1, ndmin=2)
+
+
+#: rank-count independence: both runs converge to |R| below the scene's snes_atol (1e-8, forces
+#: of order 1e2-1e3); the micro solves are point by point and do not depend on the partition,
+#: so grip forces differ by the macro solve's round-off and the residual left: measured
+#: 3.4e-14 relative (2 ranks vs 1); 1e-7 relative is the residual bound 1e-8 over forces of
+#: order 0.1 at the first step, and still far below a different load path (differences 1e-3)
+RANK_RTOL = 1e-7
+
+
+@pytest.mark.serial
+def test_demo_case3_reproducible_and_seeded(tmp_path):
+    demo = load_demo("demo_case3")
+    args = ["--tiny", "--no-plots", "--only", "normal"]
+    demo.run_demo(args + ["--out", str(tmp_path / "a")])
+    demo.run_demo(args + ["--out", str(tmp_path / "b")])
+    demo.run_demo(args + ["--seed-offset", "1", "--out", str(tmp_path / "c")])
+    fa, fb, fc = (_forces(tmp_path / k / "normal") for k in "abc")
+    np.testing.assert_array_equal(fa, fb)          # same seed, same machine: bit for bit
+    n = min(len(fa), len(fc))                       # another micromesh: another force curve
+    assert np.abs(fa[:n, 8] - fc[:n, 8]).max() > 1e-3 * np.abs(fa[:, 8]).max()
