@@ -64,11 +64,11 @@ def _forces(folder):
     return np.loadtxt(Path(folder) / "forces.csv", delimiter=",", skiprows=1, ndmin=2)
 
 
-#: rank-count independence: both runs converge to |R| below the scene's snes_atol (1e-8, forces
-#: of order 1e2-1e3); the micro solves are point by point and do not depend on the partition,
-#: so grip forces differ by the macro solve's round-off and the residual left: measured
-#: 3.4e-14 relative (2 ranks vs 1); 1e-7 relative is the residual bound 1e-8 over forces of
-#: order 0.1 at the first step, and still far below a different load path (differences 1e-3)
+#: rank-count independence: the micro solves are point by point and do not depend on the
+#: partition; both runs converge to |R| below the scene's snes_atol (1e-8 absolute, forces up
+#: to ~600), so grip forces may differ by that residual and the macro solve's round-off:
+#: measured 3.4e-14 relative (2 ranks vs 1). 1e-7 relative to the largest force is far above
+#: both and far below what another load path or micromesh changes (> 1e-3, the seed test)
 RANK_RTOL = 1e-7
 
 
