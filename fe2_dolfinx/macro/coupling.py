@@ -12,7 +12,7 @@ Life cycle of the micro state (per region):
   share it. By default (``eager_tangent``) every evaluation also computes the tangent, so the
   Jacobian call is a memo hit; otherwise a Jacobian call whose memo lacks the tangent
   re-evaluates from the memo's trial state with ``want.tangent=True`` (a network RVE then
-  converges in 0 iterations but factorises again).
+  converges in 0-1 iterations and factorises again).
 
 Only owned Gauss points are evaluated (never ghosts); ghost entries of the fields are filled by
 ``scatter_forward``. Failures are reported by the return value (local ``ok``), never raised, so
@@ -293,7 +293,7 @@ class Coupler:
         """Point-major arrays over the owned points at the current ``u`` for output.
 
         Evaluates with ``want.extras`` from the memo's trial states when extras are asked (a
-        network RVE converges in 0 iterations). Returns ``F``, ``P``, ``cauchy`` and, where the
+        network RVE converges in 0-1 iterations). Returns ``F``, ``P``, ``cauchy`` and, where the
         models provide them, ``Q`` and each extras key (NaN at points of models without it).
         Collective (:meth:`evaluate`, and raising together when extras are evaluated).
         """

@@ -161,7 +161,8 @@ class MacroSolver:
         snes.setJacobian(problem.J, problem.A)
         snes.setFromOptions()
         self._hist: list = []
-        snes.setMonitor(lambda s, it, fnorm: self._hist.append(float(fnorm)))
+        self._trial_lam, self._t_attempt = 0.0, 0.0
+        snes.setMonitor(self._monitor)
         self.snes = snes
         self.x = _compat.petsc_vec(problem.u).copy()          # NOT u.vector itself (notes §4)
         self.lam = 0.0
@@ -210,6 +211,7 @@ class MacroSolver:
         prob.set_load(lam)
         _compat.petsc_vec(u).copy(self.x)
         self._hist.clear()
+        self._trial_lam, self._t_attempt = lam, time.perf_counter()
         tm = prob.timings
         snap, t0 = tm.snapshot(), time.perf_counter()
         try:
@@ -222,6 +224,19 @@ class MacroSolver:
         inside = sum(tm.since(snap).values())
         tm.t["solve"] += max(time.perf_counter() - t0 - inside, 0.0)
         return reason, self.snes.getIterationNumber()
+
+    def _monitor(self, snes, it: int, fnorm: float) -> None:
+        """SNES monitor: keep |R| and show the iteration's progress (rank 0 logs). Collective
+        (SNES calls it on every rank): one ``allreduce`` of the micro counters of the step so
+        far, so a long Newton iteration is visible as it ends."""
+        self._hist.append(float(fnorm))
+        st = self.problem.stats
+        with self.problem.timings("communication"):
+            tot = self.comm.allreduce(np.array([st.iterations, st.failures], dtype=np.int64))
+        if self.comm.rank == 0:
+            log.info("  lam %.6g  Newton %d  |R| %.3e  micro its %d  fails %d  (%.1f s)",
+                     self._trial_lam, it, fnorm, int(tot[0]), int(tot[1]),
+                     time.perf_counter() - self._t_attempt)
 
     def _tangent_predictor(self, lam: float, u_old: np.ndarray) -> None:
         """u = u_old + du with K(u_old) du = lifting of the grip increment. Collective.

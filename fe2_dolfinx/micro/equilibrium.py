@@ -453,9 +453,18 @@ class NewtonOptions:
             4 and 3); the default stays 1e-6 (``docs/performance.md``).
         xtol: also converged when the Newton correction is below xtol and the residual is below
             sqrt(rtol) · force scale (a residual floor from stiff short-segment springs).
+        rtol_start: the initial guess itself is accepted (0 iterations) only below this
+            residual; above it at least one Newton correction is made. With ``rtol`` here, a
+            warm start after a tiny boundary move (late macro Newton iterations) came back
+            uncorrected with a response wrong by 0.1 % in dP/dF (central differences at
+            h = 1e-9 on a 60-fibril RVE: 1.1e-3 against the tangent; 4e-7 with a correction),
+            and the macro Newton converged linearly below |R| ≈ 1e-7 (tiny scene 2: 9 SNES
+            iterations in the first step instead of 3). 1e-12 is 1000× below ``rtol``: one
+            Newton step from a residual ~rtol lands near rtol², far below it.
     """
 
     rtol: float = 1e-9
+    rtol_start: float = 1e-12
     max_iter: int = 100
     max_step: float = 0.05
     max_rotation: float = 0.3
@@ -709,7 +718,7 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         conv[:] = True
         active = active[:0]
     for it in range(opts.max_iter + 1):
-        done = res[active] <= opts.rtol
+        done = res[active] <= (opts.rtol if it else opts.rtol_start)
         conv[active[done]] = True
         active = active[~done]
         if len(active) == 0 or it == opts.max_iter:

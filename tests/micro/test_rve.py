@@ -129,3 +129,23 @@ def test_zero_points():
     r = m.evaluate(Kinematics(np.zeros((0, 2, 2)), H), m.initial_state(0), Want(True, True, True))
     assert r.P.shape == (0, 2, 2) and r.dPdH.shape == (0, 2, 2, 2, 2, 2) and r.Q.shape == (0, 2)
     assert r.converged.shape == (0,) and r.extras["Omega"].shape == (0, 2, 2)
+
+
+def test_tiny_move_from_a_warm_start_follows_the_tangent():
+    """After a boundary move so small that the warm start's residual is already below rtol
+    (late macro Newton iterations), the response must still follow the tangent: the start is
+    corrected (NewtonOptions.rtol_start). Central differences at h = 1e-9 against dP/dF:
+    round-off allows eps·|P|/h ≈ 2e-7 relative; an uncorrected start gave 1.1e-3 (measured)."""
+    m = NetworkRVE(generated(60, 0.3, 88, 1), angular=AngularSpring(K=0.005),
+                   rotation="energy", averaging_length=0.1)
+    F0 = np.array([[[1.10, 0.02], [0.01, 0.97]]])
+    dF = np.array([[[1.0, 0.3], [-0.2, 0.5]]])
+    r0 = m.evaluate(Kinematics(F0), m.initial_state(1), Want(tangent=True))
+    T = np.einsum("piJkL,pkL->piJ", r0.dPdF, dF)
+    h = 1e-9
+    rp = m.evaluate(Kinematics(F0 + h * dF), r0.state, Want(tangent=True))
+    rm = m.evaluate(Kinematics(F0 - h * dF), r0.state, Want(tangent=True))
+    assert rp.converged.all() and rm.converged.all()
+    assert rp.iterations[0] >= 1 and rm.iterations[0] >= 1
+    fd = (rp.P - rm.P) / (2 * h)
+    assert np.abs(fd - T).max() <= 2e-6 * np.abs(T).max()
