@@ -578,6 +578,12 @@ class BlockLU:
         return _negative_pivots(self.lu, self.n, self.nf)
 
 
+#: factorised blocks a :class:`FactorCache` keeps: per point of its solve, and at least (a
+#: memory bound: 128 blocks of 550 fibrils are about 250 MB; small solves are never capped)
+FACTOR_BLOCKS_PER_POINT = 2
+FACTOR_BLOCKS_MIN = 64
+
+
 class FactorCache:
     """The latest factorisation of each point's Jacobian block in one Newton solve.
 
@@ -585,22 +591,50 @@ class FactorCache:
     one a point took part in is kept (older ones are dropped once no point refers to them) so
     that :func:`condense` can reuse it for the tangent at the converged state (by iterative
     refinement) instead of factorising again.
+
+    The points of one solve converge at different iterations, so many factorisations can stay
+    referenced, each holding the blocks of every point active then: a batch of 64 points of
+    550 fibrils (scene 3 at the paper's size, a 10 % load step) kept 1366 blocks alive (2.5 GB;
+    a rank of the FE² run was OOM-killed at 12 GB). At most ``max_blocks`` blocks are kept
+    (default ``FACTOR_BLOCKS_PER_POINT`` = 2 per point, at least ``FACTOR_BLOCKS_MIN`` = 64;
+    measured on that batch: 125 blocks, peak RSS 0.67 instead of 2.5 GB, same iterations):
+    beyond that the factorisations holding the most blocks per point still referring to them
+    are dropped first, and those points are factorised afresh for their tangent (the hard
+    points that took many iterations anyway).
     """
 
-    def __init__(self, n_points: int, nf: int):
+    def __init__(self, n_points: int, nf: int, max_blocks: int | None = None):
         self.nf = nf
         self.entries: list = []                 # [lu or None, points (k,)]
         self.owner = np.full(n_points, -1)      # entry index per point (−1: none)
         self.pos = np.zeros(n_points, int)      # block position of the point in its entry
+        self.max_blocks = (max(int(FACTOR_BLOCKS_PER_POINT * n_points), FACTOR_BLOCKS_MIN)
+                           if max_blocks is None else int(max_blocks))
+        self.dropped = 0                        # points that lost their factorisation to the cap
 
     def add(self, lu, points: np.ndarray) -> None:
         self.owner[points] = len(self.entries)
         self.pos[points] = np.arange(len(points))
         self.entries.append([lu, np.asarray(points).copy()])
-        live = set(np.unique(self.owner[self.owner >= 0]).tolist())
+        refs = np.bincount(self.owner[self.owner >= 0], minlength=len(self.entries))
         for i, e in enumerate(self.entries):
-            if i not in live:
+            if refs[i] == 0:
                 e[0] = None
+        live = [i for i, e in enumerate(self.entries) if e[0] is not None]
+        blocks = sum(len(self.entries[i][1]) for i in live)
+        # the newest entry (the points active now) is always kept
+        for i in sorted(live[:-1], key=lambda i: -len(self.entries[i][1]) / refs[i]):
+            if blocks <= self.max_blocks:
+                break
+            blocks -= len(self.entries[i][1])
+            self.entries[i][0] = None
+            lost = self.owner == i
+            self.dropped += int(np.count_nonzero(lost))
+            self.owner[lost] = -1
+
+    def live_blocks(self) -> int:
+        """Blocks held by the factorisations kept (memory ∝ this)."""
+        return sum(len(e[1]) for e in self.entries if e[0] is not None)
 
     def forget(self, points: np.ndarray) -> None:
         """Points whose state no longer comes from this solve (fall-backs) lose their hint."""

@@ -282,3 +282,46 @@ def test_leave_saddles_retries_a_push_that_crosses_segments(monkeypatch):
     r = m.evaluate(Kinematics(Fs), m.initial_state(len(Fs)), Want(tangent=True))
     assert r.info["saddles_left"] == len(sad)
     assert np.all(r.stable[r.converged]) and r.converged.sum() >= r0.converged.sum()
+
+
+def test_factor_cache_keeps_at_most_its_block_budget():
+    """Factorisations referenced by few points but holding many blocks go first; the newest
+    (the points active now) always stays."""
+    fc = eqm.FactorCache(4, nf=3, max_blocks=8)
+    for k, pts in enumerate(([0, 1, 2, 3], [1, 2, 3], [2, 3], [3])):
+        fc.add(f"lu{k}", np.array(pts))
+    # 4 + 3 + 2 + 1 = 10 blocks > 8: entry 0 (4 blocks for point 0 alone) is dropped
+    assert fc.live_blocks() == 6 and fc.dropped == 1
+    assert fc.owner.tolist() == [-1, 1, 2, 3] and fc.entries[0][0] is None
+    fc.add("lu4", np.array([3]))                    # entry 3 unreferenced now: freed anyway
+    assert fc.entries[3][0] is None and fc.live_blocks() == 6
+
+
+def test_capped_factor_cache_gives_the_same_tangent(monkeypatch):
+    """Points converging at different iterations keep many factorisations alive (memory); with
+    a budget of one block per point some are dropped and those points are factorised afresh in
+    condense: the same sensitivities as a fresh factorisation (tolerance as above)."""
+    net = generated(80, seed=4)
+    rve = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", cap="macro")
+    F0 = np.diag([1.03, 0.99])
+    r0 = rve.evaluate(Kinematics(F0[None]), rve.initial_state(1), Want(tangent=True))
+    n = 10
+    state = r0.state.take(np.zeros(n, int))
+    # boundary moves from 1e-6 to 3e-2: the points need from 1 to many iterations
+    F = F0 + np.geomspace(1e-6, 3e-2, n)[:, None, None] * np.array([[1.0, 0.4], [0.2, -0.6]])
+    theta = np.zeros((n, 12))
+    theta[:, :4] = (F - np.eye(2)).reshape(n, 4)
+    cap, dcap_dF = rve._caps(F)
+    x0 = rve._initial_guess(F, None, theta, state, np.arange(n))
+    monkeypatch.setattr(eqm, "FACTOR_BLOCKS_PER_POINT", 1)
+    monkeypatch.setattr(eqm, "FACTOR_BLOCKS_MIN", 1)
+    eq = solve_equilibrium(rve.mech, x0, cap, rve.newton, theta_ref=rve.state_angles(state))
+    assert eq.converged.all() and len(set(eq.iterations.tolist())) >= 3
+    assert eq.factors.live_blocks() <= n and eq.factors.dropped >= 1
+    M = drive_modes(rve.Y_b, rve.averaging_length, False)
+    dcap = dcap_dF.reshape(n, 4)
+    fresh = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta)
+    reused = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta, eq=eq)
+    assert fresh[3].all() and reused[3].all()
+    for a, b in zip(fresh[:2], reused[:2]):
+        assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
