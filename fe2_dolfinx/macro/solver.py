@@ -22,7 +22,8 @@ from .problem import MacroProblem
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LoadPath", "StepRecord", "MacroSolver", "DEFAULT_SNES_OPTIONS", "SNES_REASONS"]
+__all__ = ["LoadPath", "StepRecord", "MacroSolver", "DEFAULT_SNES_OPTIONS", "SNES_REASONS",
+           "STALL_REASON"]
 
 SNES_REASONS = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items()
                 if not k.startswith("_")}
@@ -30,11 +31,15 @@ SNES_REASONS = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items()
 #: defaults under the solver's prefix; ``snes_linesearch_max_it`` small: each try is one micro
 #: sweep. Tolerances: rtol 1e-9 is ~sqrt(eps)*1e-1, well below any engineering need but
 #: reachable with the consistent tangent; stol 0 disables the step-length test (notes §4).
+#: ``stall_rtol``/``stall_its`` are ours, not PETSc's (see :class:`MacroSolver`).
 DEFAULT_SNES_OPTIONS = {
     "snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_linesearch_max_it": 4,
     "snes_rtol": 1e-9, "snes_atol": 1e-10, "snes_stol": 0.0, "snes_max_it": 20,
     "ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+    "stall_rtol": 1e-6, "stall_its": 5,
 }
+#: the reason recorded for a step accepted by the stall rule (not a PETSc reason)
+STALL_REASON = "CONVERGED_STALL"
 
 
 @dataclass(frozen=True)
@@ -137,7 +142,15 @@ class MacroSolver:
     Args:
         problem: the macro problem.
         path: load stepping parameters.
-        options: PETSc options (without prefix) merged over :data:`DEFAULT_SNES_OPTIONS`.
+        options: PETSc options (without prefix) merged over :data:`DEFAULT_SNES_OPTIONS`, and
+            the stall rule: from iteration ``stall_its`` on, |R| ≤ ``stall_rtol`` · |R₀| is
+            accepted too (reason ``CONVERGED_STALL`` in the record; 0 switches it off). With
+            network RVEs near buckling, points switch between equilibria from one macro
+            iterate to the next; below |R| ≈ 1e-6 |R₀| the residual then saw-tooths instead
+            of falling (scene 3 at 11 × 11 / 550 fibrils, 32.5 → 42.5 %: quadratic to 1.2e-4
+            from 39 in 3 iterations, then 4e-6 … 8e-5 for 12 more, DIVERGED_MAX_IT and a
+            cut-back — twice, 15 sweeps each). A residual of 1e-6 |R₀| changes the grip
+            reactions by about that much, i.e. ≤ 1e-6 of one step's force change.
         prefix: PETSc options prefix (distinct per solver object).
 
     Hooks: ``on_step`` callables ``f(solver, record)`` run after each accepted step;
@@ -152,6 +165,11 @@ class MacroSolver:
         self.comm = comm
         self.options = dict(DEFAULT_SNES_OPTIONS)
         self.options.update(options or {})
+        self.stall_rtol = float(self.options.pop("stall_rtol"))
+        self.stall_its = int(self.options.pop("stall_its"))
+        if not (0.0 <= self.stall_rtol < 1.0 and self.stall_its >= 1):
+            raise ValueError(f"MacroSolver: expected 0 <= stall_rtol < 1 and stall_its >= 1, got "
+                             f"{self.stall_rtol}, {self.stall_its}")
         opts = PETSc.Options()
         for k, v in self.options.items():
             opts[prefix + k] = v
@@ -160,6 +178,8 @@ class MacroSolver:
         snes.setFunction(problem.F, problem.b)
         snes.setJacobian(problem.J, problem.A)
         snes.setFromOptions()
+        snes.setConvergenceTest(self._converged)
+        self._stalled = False
         self._hist: list = []
         self._trial_lam, self._t_attempt = 0.0, 0.0
         snes.setMonitor(self._monitor)
@@ -224,6 +244,29 @@ class MacroSolver:
         inside = sum(tm.since(snap).values())
         tm.t["solve"] += max(time.perf_counter() - t0 - inside, 0.0)
         return reason, self.snes.getIterationNumber()
+
+    def _converged(self, snes, it: int, norms) -> int:
+        """SNES convergence test: PETSc's default (atol, rtol against |R₀|, stol, NaN) plus the
+        stall rule (see the class). Called by SNES on every rank with the same norms."""
+        xnorm, ynorm, fnorm = norms
+        R = PETSc.SNES.ConvergedReason
+        rtol, atol, stol, _ = snes.getTolerances()
+        if it == 0:
+            self._f0, self._stalled = fnorm, False
+        if not np.isfinite(fnorm):
+            return R.DIVERGED_FNORM_NAN
+        if fnorm < atol:
+            return R.CONVERGED_FNORM_ABS
+        if it == 0:
+            return R.ITERATING
+        if fnorm <= rtol * self._f0:
+            return R.CONVERGED_FNORM_RELATIVE
+        if stol > 0 and ynorm < stol * xnorm:
+            return R.CONVERGED_SNORM_RELATIVE
+        if it >= self.stall_its and fnorm <= self.stall_rtol * self._f0:
+            self._stalled = True
+            return R.CONVERGED_ITS
+        return R.ITERATING
 
     def _monitor(self, snes, it: int, fnorm: float) -> None:
         """SNES monitor: keep |R| and show the iteration's progress (rank 0 logs). Collective
@@ -364,7 +407,8 @@ class MacroSolver:
             per_rank = self.comm.allgather(timings)
         return StepRecord(
             step=self._step_offset + len(self.records) + 1, load=float(lam), dlam=float(dlam),
-            snes_iterations=int(its), reason=str(SNES_REASONS.get(reason, reason)),
+            snes_iterations=int(its),
+            reason=STALL_REASON if self._stalled else str(SNES_REASONS.get(reason, reason)),
             residual_history=list(self._hist), cutbacks=int(cut),
             # sweeps are counted on every rank alike: the sum over ranks / size is the count
             micro_evaluations=int(tot[0]) // self.comm.size,
@@ -384,6 +428,12 @@ class MacroSolver:
                  "unstable %d  cut-backs %d  %s", rec.step, rec.load, rec.snes_iterations, res,
                  rec.micro_iterations, rec.micro_max_iterations, rec.micro_failures,
                  rec.micro_unstable, rec.cutbacks, forces)
+        if rec.reason == STALL_REASON:
+            log.info("  step %d accepted by the stall rule: |R| %.3e <= %.3g |R0| (%.3e) after "
+                     "%d iterations, the residual no longer falling (micro points switching "
+                     "between equilibria)", rec.step, res, self.stall_rtol,
+                     rec.residual_history[0] if rec.residual_history else float("nan"),
+                     rec.snes_iterations)
 
 
 def _max_op():

@@ -8,8 +8,9 @@ from fe2_dolfinx.macro.problem import Grip
 from fe2_dolfinx.macro.solver import LoadPath
 
 #: SNES tolerances of the verification runs: absolute 1e-12 on |R| (forces ~1) is ~1e4 eps and
-#: the quadratic convergence lands far below it in one more iteration
-TIGHT = {"snes_rtol": 1e-14, "snes_atol": 1e-12, "snes_max_it": 25}
+#: the quadratic convergence lands far below it in one more iteration; the stall rule (a
+#: production safeguard, tested on its own) is off: verification needs full convergence
+TIGHT = {"snes_rtol": 1e-14, "snes_atol": 1e-12, "snes_max_it": 25, "stall_rtol": 0.0}
 
 
 def strip_grips(msh, ux, uy=0.0):
@@ -19,10 +20,12 @@ def strip_grips(msh, ux, uy=0.0):
 
 
 def setup_strip(comm, model, size=(3.0, 5.0), div=(3, 5), ux=0.9, uy=0.0, use_Q=False,
-                use_H=False, prefix="t_", path=LoadPath(initial_step=0.25), **kw):
+                use_H=False, prefix="t_", path=LoadPath(initial_step=0.25), snes_options=None,
+                **kw):
     msh = rectangle(comm, size, div)
     return build_fe2(msh, [("all", model, None)], strip_grips(msh, ux, uy), use_Q=use_Q,
-                     use_H=use_H, snes_options=dict(TIGHT), load_path=path, prefix=prefix, **kw)
+                     use_H=use_H, snes_options=dict(TIGHT if snes_options is None else snes_options),
+                     load_path=path, prefix=prefix, **kw)
 
 
 def smooth_field(X, amp=0.05):
