@@ -53,7 +53,9 @@ def _rows(folder):
 def test_resume_continues_the_same_load_path(tmp_out):
     comm = MPI.COMM_WORLD
     whole = run_scene(_scene(), comm, tmp_out / "whole")
-    first = run_scene(_scene(target=0.4), comm, tmp_out / "first")   # a step of "whole"
+    assert len(whole.records) >= 3
+    stop = whole.records[1].load                  # stop at a step of "whole" (its second)
+    first = run_scene(_scene(target=stop), comm, tmp_out / "first")
     rest = run_scene(_scene(), comm, tmp_out / "rest", resume=tmp_out / "first")
     comm.barrier()
     assert len(first.records) >= 1 and len(rest.records) >= 1
