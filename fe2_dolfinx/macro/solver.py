@@ -36,7 +36,7 @@ DEFAULT_SNES_OPTIONS = {
     "snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_linesearch_max_it": 4,
     "snes_rtol": 1e-9, "snes_atol": 1e-10, "snes_stol": 0.0, "snes_max_it": 20,
     "ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-    "stall_rtol": 1e-6, "stall_its": 5,
+    "stall_rtol": 1e-5, "stall_its": 5,
 }
 #: the reason recorded for a step accepted by the stall rule (not a PETSc reason)
 STALL_REASON = "CONVERGED_STALL"
@@ -146,11 +146,13 @@ class MacroSolver:
             the stall rule: from iteration ``stall_its`` on, |R| ≤ ``stall_rtol`` · |R₀| is
             accepted too (reason ``CONVERGED_STALL`` in the record; 0 switches it off). With
             network RVEs near buckling, points switch between equilibria from one macro
-            iterate to the next; below |R| ≈ 1e-6 |R₀| the residual then saw-tooths instead
-            of falling (scene 3 at 11 × 11 / 550 fibrils, 32.5 → 42.5 %: quadratic to 1.2e-4
-            from 39 in 3 iterations, then 4e-6 … 8e-5 for 12 more, DIVERGED_MAX_IT and a
-            cut-back — twice, 15 sweeps each). A residual of 1e-6 |R₀| changes the grip
-            reactions by about that much, i.e. ≤ 1e-6 of one step's force change.
+            iterate to the next; the residual then saw-tooths at a floor instead of falling
+            (scene 3 at 11 × 11 / 550 fibrils: 32.5 → 42.5 %, from 39 to 1.2e-4 in 3
+            iterations, then 4e-6 … 8e-5 for 12 more, DIVERGED_MAX_IT and a cut-back, twice;
+            52.5 → 62.5 %, |R₀| 39, a floor of 2.5e-5 … 1.5e-4 from iteration 6 on, accepted
+            by a first rule of 1e-6 only at iteration 13). The floor is 1e-6 … 4e-6 |R₀|;
+            1e-5 sits above it. A residual of 1e-5 |R₀| changes the grip reactions by about
+            that much: ≤ 1e-5 of one step's residual, 1e-8 of the grip force there.
         prefix: PETSc options prefix (distinct per solver object).
 
     Hooks: ``on_step`` callables ``f(solver, record)`` run after each accepted step;

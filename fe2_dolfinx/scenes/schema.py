@@ -125,7 +125,7 @@ SCHEMA = {
         "snes_atol": (lambda w, v: _num(w, v, 0.0), 1e-10),
         "snes_stol": (lambda w, v: _num(w, v, 0.0, 1.0), 0.0),
         "snes_max_it": (lambda w, v: _int(w, v, 1), 20),
-        "stall_rtol": (lambda w, v: _num(w, v, 0.0, 1.0), 1e-6),
+        "stall_rtol": (lambda w, v: _num(w, v, 0.0, 1.0), 1e-5),
         "stall_its": (lambda w, v: _int(w, v, 1), 5),
         "ksp_type": (_str, "preonly"),
         "pc_type": (_str, "lu"),
