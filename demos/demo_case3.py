@@ -125,6 +125,11 @@ def run_one(a, kind, out, comm):
         apply_override(raw, o)
     scene = parse_scene(raw, path)
     prev = None if a.resume is None else Path(a.resume) / kind
+    if prev is not None and not prev.exists():
+        # the earlier run stopped before this sample began: it starts from the beginning
+        logging.getLogger(__name__).info("resume: %s has no %s/ (not started there): "
+                                         "running it from the start", a.resume, kind)
+        prev = None
     snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0), previous=prev)
     failure = None
     try:

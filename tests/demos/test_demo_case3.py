@@ -83,3 +83,15 @@ def test_demo_case3_reproducible_and_seeded(tmp_path):
     np.testing.assert_array_equal(fa, fb)          # same seed, same machine: bit for bit
     n = min(len(fa), len(fc))                       # another micromesh: another force curve
     assert np.abs(fa[:n, 8] - fc[:n, 8]).max() > 1e-3 * np.abs(fa[:, 8]).max()
+
+
+@pytest.mark.serial
+def test_demo_case3_resume_starts_the_samples_not_begun(tmp_path):
+    """A run stopped during its first sample resumes it and starts the others afresh."""
+    demo = load_demo("demo_case3")
+    demo.run_demo(["--tiny", "--no-plots", "--only", "normal", "--out", str(tmp_path / "a")])
+    s = demo.run_demo(["--tiny", "--no-plots", "--only", "normal,wound",
+                       "--resume", str(tmp_path / "a"), "--out", str(tmp_path / "b")])
+    demo.check(s)
+    np.testing.assert_array_equal(_forces(tmp_path / "a" / "normal"), _forces(tmp_path / "b" / "normal"))
+    assert len(_forces(tmp_path / "b" / "wound")) >= 2
