@@ -14,7 +14,7 @@ def load(f):
 
 
 fig, ax = plt.subplots(figsize=(6, 4.2))
-for f, lab, st in [("docs/figures/case3_full/forces_normal_11x11_partial.csv", "11 × 11, 550 fibrils (seed 11)", "k-o"),
+for f, lab, st in [("docs/figures/case3_full/forces_normal_11x11.csv", "11 × 11, 550 fibrils (seed 11)", "k-o"),
                    ("docs/figures/case3_3x3_550/forces_normal_s0.csv", "3 × 3, 550 fibrils (seed 11)", "C0--s"),
                    ("docs/figures/case3_3x3_550/forces_normal_s1.csv", "3 × 3, 550 fibrils (seed 12)", "C1--^"),
                    ("docs/figures/case3_3x3_550/forces_normal_270_s0.csv", "3 × 3, 270 fibrils (seed 11)", "C2--v")]:
