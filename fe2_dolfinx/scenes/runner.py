@@ -134,7 +134,9 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
     ``output.checkpoint``-th accepted step (default 1; 0: none). ``resume``: a checkpoint file
     or the folder of an earlier run of the same scene: the load path goes on from its last
     converged step; ``forces.csv`` and ``run.json`` of the new folder hold the whole path.
-    The new folder must not be the old one (its fields file would be overwritten).
+    The new folder must not be the old one (its fields file would be overwritten). A resumed
+    run writes the resumed state's checkpoint into its folder before its first step, so any run
+    folder can be resumed from, even one whose run had nothing left to do.
 
     Raises:
         LoadStepError: the load path failed (outputs hold the last converged state).
@@ -165,8 +167,13 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
     S.solver.on_step.append(writer.on_step)
     S.solver.on_failure.append(writer.on_failure)
     if out["checkpoint"] > 0:
-        S.solver.on_step.append(Checkpointer(S, outdir, record, lambda: writer.record["steps"],
-                                             every=out["checkpoint"]))
+        ckp = Checkpointer(S, outdir, record, lambda: writer.record["steps"],
+                           every=out["checkpoint"])
+        S.solver.on_step.append(ckp)
+        if meta is not None:
+            # the new folder holds the resumed state at once: a resumed run that takes no
+            # step (it was complete, or is stopped before its first) can be resumed from in turn
+            ckp.write(S.solver)
     S.solver.on_step.extend(on_step)
     if comm.rank == 0:
         log.info("scene %s: %d cells, %d Gauss points, %d ranks, regions %s, Q %s, H %s",

@@ -75,6 +75,26 @@ def test_resume_continues_the_same_load_path(tmp_out):
     assert (tmp_out / "rest" / "checkpoint.npz").is_file()
 
 
+def test_a_resumed_run_that_takes_no_step_can_be_resumed_from(tmp_out):
+    # seen at full size: a sample resumed after it had completed left no checkpoint in its new
+    # folder, and the next resume of that folder failed with "no checkpoint"
+    comm = MPI.COMM_WORLD
+    run_scene(_scene(target=0.2), comm, tmp_out / "a")
+    again = run_scene(_scene(target=0.2), comm, tmp_out / "b", resume=tmp_out / "a")
+    assert again.records == []
+    comm.barrier()
+    with np.load(tmp_out / "a" / "checkpoint.npz") as za, \
+            np.load(tmp_out / "b" / "checkpoint.npz") as zb:
+        assert sorted(za.files) == sorted(zb.files)
+        ma, mb = json.loads(str(za["meta"])), json.loads(str(zb["meta"]))
+        assert ma["lam"] == mb["lam"] and ma["steps"] == mb["steps"] and ma["dlam"] == mb["dlam"]
+        for k in za.files:             # same mesh, same ranks: the same gather order
+            if k != "meta":
+                np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
+    on = run_scene(_scene(target=0.4), comm, tmp_out / "c", resume=tmp_out / "b")
+    assert len(on.records) >= 1 and len(_rows(tmp_out / "c")) == 1 + len(on.records)
+
+
 def test_bad_resume_fails_before_any_work(tmp_out):
     comm = MPI.COMM_WORLD
     run_scene(_scene(target=0.2), comm, tmp_out / "a")
