@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import ufl
 from dolfinx import fem
+from mpi4py import MPI
 
 from . import _compat
 from ._compat import PETSc, fpetsc
@@ -131,9 +132,16 @@ class GripProblem:
             self.u.x.scatter_forward()
 
     def F(self, snes, x, b) -> None:
-        """Residual at ``x`` (stress only; NaN on this rank if a micro point failed). Collective."""
+        """Residual at ``x`` (stress only; NaN on every rank if a micro point failed on any).
+        Collective.
+
+        The failure verdict is agreed by all ranks: a NaN set on the failing rank only made the
+        ranks take different paths through SNES (``VecSet`` caches the norms of a constant
+        vector, NaN included, so that rank's ``VecNorm`` skipped the reduction the other rank
+        waited in; seen with gdb as a 2-rank run hung for an hour, rank 0 in ``VecNorm``'s
+        allreduce, rank 1 in the next one of ``SNESSolve_NEWTONLS``)."""
         self._pull(x)
-        ok = self.update(tangent=False)
+        ok = bool(self.comm.allreduce(int(self.update(tangent=False)), op=MPI.MIN))
         with self.timings("assembly"):
             with b.localForm() as bl:
                 bl.set(0.0)

@@ -84,3 +84,31 @@ def test_budget_spent_raises_after_writing_last_state(tmp_out):
     # u holds the last converged state again: its reactions are those of the last record
     R = S.problem.reactions()
     np.testing.assert_allclose(R["right"], S.solver.records[-1].reactions["right"], rtol=1e-12)
+
+
+class PickyOnOneRank(Picky):
+    """Picky whose points fail on one rank only (the others converge): the failure a real
+    run meets first, at the few hard points one rank owns."""
+
+    def __init__(self, rank, **kw):
+        super().__init__(**kw)
+        self.rank = rank
+
+    def evaluate(self, kin, state, want):
+        r = super().evaluate(kin, state, want)
+        if MPI.COMM_WORLD.rank != self.rank:
+            r.converged = np.ones(kin.n, bool)
+        return r
+
+
+def test_a_failure_on_one_rank_cuts_back_on_all():
+    """Seen at full size (scene 3, 2 ranks): a micro point failed on one rank only; that rank
+    set its part of the residual to NaN, and the ranks took different paths through SNES (one
+    waiting in VecNorm, the other in another reduction) for over an hour. The residual is now
+    poisoned on every rank when any rank failed, and the step is cut back everywhere."""
+    comm = MPI.COMM_WORLD
+    path = LoadPath(initial_step=1.0, min_step=1e-3, predictor="previous")
+    S = setup_strip(comm, PickyOnOneRank(comm.size - 1, jump=0.12), ux=0.9, path=path,
+                    prefix="cut1_", warm_start="committed")
+    recs = S.solver.solve()
+    assert S.solver.total_cutbacks >= 1 and recs[-1].load == 1.0
