@@ -76,6 +76,9 @@ def parse(argv=None):
     p.add_argument("--leave-saddles", action="store_true",
                    help="replace the micro saddle points Newton converges to by the stable "
                         "state next to them (energy rotation; NetworkRVE.leave_saddles)")
+    p.add_argument("--micro-solver", choices=("newton", "minimize"), default=None,
+                   help="first solve of each micro evaluation (NetworkRVE.solver; 'minimize' "
+                        "needs the energy rotation); default: the scene's (newton)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--resume", default=None, metavar="RUN",
                    help="go on from the checkpoint of an earlier run of the same scene (its "
@@ -109,6 +112,8 @@ def scene_overrides(a) -> tuple[str, list]:
         ov += [f"regions[0].params.K={pr['K']}", f"regions[0].params.rotation=\"{pr['rotation']}\""]
         if a.leave_saddles:
             ov.append("regions[0].params.leave_saddles=true")
+        if a.micro_solver:
+            ov.append(f"regions[0].params.solver=\"{a.micro_solver}\"")
     return size, ov + list(a.overrides)
 
 

@@ -74,6 +74,9 @@ def parse(argv=None):
     p.add_argument("--leave-saddles", action="store_true",
                    help="replace the micro saddle points Newton converges to by the stable "
                         "state next to them (energy rotation; NetworkRVE.leave_saddles)")
+    p.add_argument("--micro-solver", choices=("newton", "minimize"), default=None,
+                   help="first solve of each micro evaluation (NetworkRVE.solver; 'minimize' "
+                        "needs the energy rotation); default: the scene's (newton)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--resume", default=None, metavar="RUN",
                    help="go on from the checkpoints of an earlier run (its top folder, holding "
@@ -108,6 +111,8 @@ def overrides(a, kind: str) -> tuple[str, list]:
                f"regions[{i}].params.rotation=\"{pr['rotation']}\""]
         if a.leave_saddles:
             ov.append(f"regions[{i}].params.leave_saddles=true")
+        if a.micro_solver:
+            ov.append(f"regions[{i}].params.solver=\"{a.micro_solver}\"")
     return size, ov
 
 

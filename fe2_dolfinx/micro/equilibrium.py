@@ -875,7 +875,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         conv[:] = True
         active = active[:0]
     for it in range(max_iter + 1):
-        done = res[active] <= opts.rtol
+        done = res[active] <= (opts.rtol if it else opts.rtol_start)
         conv[active[done]] = True
         active = active[~done]
         if len(active) == 0 or it == max_iter:
@@ -911,6 +911,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         del vals0
         its[active] += 1
         dx *= _step_scale(topo, xf[active], dx, opts)[:, None]
+        small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))
         pending = have & (slope < 0)
@@ -948,7 +949,11 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         full = active[~pending & have & (alpha == 1.0)]
         mu[full] = np.where(mu[full] / 10.0 < opts.mu0, 0.0, mu[full] / 10.0)
         mu[rejected] = np.maximum(mu[rejected] * 10.0, opts.mu0 * 100)
-        active = active[mu[active] < 1e12]
+        # residual floor, as in solve_equilibrium: the descent step vanishes while the residual
+        # is small but not tiny (stiff short-segment springs)
+        floor = small & (res[active] <= np.sqrt(opts.rtol))
+        conv[active[floor]] = True
+        active = active[~floor & (mu[active] < 1e12)]
     return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 

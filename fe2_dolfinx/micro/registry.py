@@ -15,7 +15,9 @@ Network parameters (for "network" and "affine"):
   ``theta_barrier``, ``averaging_length`` (macro length units), ``newton`` (dict of
   :class:`~.equilibrium.NewtonOptions` fields), ``q_form`` ("objective" | "paper", network only:
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
-  points by the stable state energy minimisation finds next to them; default false).
+  points by the stable state energy minimisation finds next to them; default false), ``solver``
+  ("newton" | "minimize", network only: the first solve of each evaluation; "minimize" needs an
+  energy-based rotation).
 """
 from __future__ import annotations
 
@@ -113,7 +115,7 @@ def _parse_cap(cap):
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
                      averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
-                     base_dir=None):
+                     solver="newton", base_dir=None):
     from .equilibrium import NewtonOptions
     from .rve import NetworkRVE
 
@@ -124,7 +126,7 @@ def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6
     return NetworkRVE(net, law=law, angular=spring, rotation=rotation, cap=_parse_cap(cap),
                       cap_offset=float(cap_offset), averaging_length=float(averaging_length),
                       newton=NewtonOptions(**newton), q_form=q_form,
-                      leave_saddles=bool(leave_saddles))
+                      leave_saddles=bool(leave_saddles), solver=solver)
 
 
 def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,

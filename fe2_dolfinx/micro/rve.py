@@ -145,6 +145,16 @@ class NetworkRVE:
             needed 12 SNES iterations instead of 3 (residual bouncing at 1e-7; forces 0.03 %
             apart). Off, saddles are reported (``MicroResponse.stable``), not repaired
             (``docs/theory.md`` §2).
+        solver: the first solve of every evaluation: ``"newton"`` (default: damped Newton on
+            the residual, :func:`~.equilibrium.solve_equilibrium`) or ``"minimize"``
+            (energy-based models only: Newton descent of the energy with inertia-controlled
+            shifts, :func:`~.equilibrium.minimize_energy`, which ends at stable equilibria).
+            A predicted start with NaN forces starts from the mapped guess instead. The
+            fall-backs for points that fail are the same. On the first sweep of a late
+            load step of scene 3 (11 × 11, 550 fibrils, 25 points replayed) ``"minimize"`` took
+            33 iterations per point instead of 87 (half the CPU time); 4 of the 25 points
+            ended in other equilibria (P up to 0.44 % apart), where Newton had stopped at a
+            saddle or another branch (``docs/performance.md``, session 5).
     """
 
     network: Network
@@ -161,6 +171,7 @@ class NetworkRVE:
     max_substeps: int = 8
     batch_size: int = 64
     leave_saddles: bool = False
+    solver: str = "newton"
     name: str = "network"
 
     supports_Q = True
@@ -169,6 +180,11 @@ class NetworkRVE:
     def __post_init__(self):
         if not (np.isfinite(self.averaging_length) and self.averaging_length > 0):
             raise InputError(f"averaging_length: expected a positive length, got {self.averaging_length}")
+        if self.solver not in ("newton", "minimize"):
+            raise InputError(f"solver: expected 'newton' or 'minimize', got {self.solver!r}")
+        if self.solver == "minimize" and self.rotation == "chord":
+            raise InputError("solver = 'minimize' needs an energy: the chord model (paper "
+                             "eq. 16) has none; use rotation = 'energy' or solver = 'newton'")
         if self.q_form not in ("objective", "paper"):
             raise InputError(f"q_form: expected 'objective' or 'paper', got {self.q_form!r}")
         if not (self.cap is None or self.cap == "macro" or
@@ -338,8 +354,21 @@ class NetworkRVE:
         topo = self.topo
         idx = np.arange(n)
         angles = self.state_angles(state)
-        eq = solve_equilibrium(self.mech, self._initial_guess(F, H, theta, state, idx), cap,
-                               self.newton, theta_ref=angles)
+        x0 = self._initial_guess(F, H, theta, state, idx)
+        if self.solver == "minimize":
+            # a predicted start that is invalid (a segment moved past its angular neighbour:
+            # NaN forces; 22 of 25 points at a late scene-3 step) is replaced by the mapped
+            # guess; minimize_energy cannot repair an invalid start
+            g0 = self.mech.evaluate(x0, cap, need_K=False, theta_ref=angles)["g"]
+            bad = np.flatnonzero(~np.all(np.isfinite(g0), axis=1))
+            if len(bad):
+                x0[bad] = self._initial_guess(F, H, theta, state, bad, predictor=False)
+            del g0
+            eq = minimize_energy(self.mech, x0, cap, self.newton, theta_ref=angles,
+                                 max_iter=self.newton.max_iter)
+        else:
+            eq = solve_equilibrium(self.mech, x0, cap, self.newton, theta_ref=angles)
+        del x0
         eq.substeps = np.ones(n, int)
 
         def merge(sel, sub, subsel=slice(None)):
@@ -362,7 +391,8 @@ class NetworkRVE:
         # where residual-based Newton stalls), from the predictor's guess, then the mapped one
         eq.energy_minimised = 0
         if self.rotation != "chord":
-            for predictor in (True, False):
+            # (the predictor's guess was the first solve's start with solver = "minimize")
+            for predictor in ((False,) if self.solver == "minimize" else (True, False)):
                 bad = np.flatnonzero(~eq.converged)
                 if len(bad) == 0:
                     break

@@ -149,3 +149,77 @@ def test_tiny_move_from_a_warm_start_follows_the_tangent():
     assert rp.iterations[0] >= 1 and rm.iterations[0] >= 1
     fd = (rp.P - rm.P) / (2 * h)
     assert np.abs(fd - T).max() <= 2e-6 * np.abs(T).max()
+
+
+# --------------------------------------------------------------- solver = "minimize"
+SOFT_F = np.array([np.diag([1.05, 1.0]), [[1.0, 0.05], [0.0, 1.0]], np.diag([0.99, 1.0]),
+                   np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98]),
+                   np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
+
+
+def test_minimize_solver_ends_stable_where_newton_stops_at_saddles():
+    """A soft network (K = 0.005) under tension, shear and compression: residual Newton
+    converges to saddles at some of the eight drives (reported unstable); solver = "minimize"
+    ends at stable states everywhere. (Where both are stable they may still be different
+    minima: here 4 of 5 such stresses agree, one is 1.3 % apart.)"""
+    net = generated(60, seed=2)
+    out = {}
+    for solver in ("newton", "minimize"):
+        m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
+                       solver=solver)
+        out[solver] = m.evaluate(Kinematics(SOFT_F), m.initial_state(len(SOFT_F)),
+                                 Want(tangent=True))
+        assert out[solver].converged.all()
+    newton, emin = out["newton"], out["minimize"]
+    assert not newton.stable.all()                  # the case has saddles to leave
+    assert emin.stable.all()
+    # the descent does not cost more here (measured 17 vs 19-125 per point)
+    assert emin.iterations.sum() < newton.iterations.sum()
+
+
+@pytest.mark.parametrize("with_H", [False, True])
+def test_minimize_solver_conformance(with_H):
+    m = NetworkRVE(generated(60, 0.3, 88, 1), angular=AngularSpring(K=0.5), rotation="energy",
+                   averaging_length=0.1, newton=NewtonOptions(rtol=1e-12), solver="minimize")
+    rep = check_micro_model(m, Kinematics(F2, H2 if with_H else None))
+    assert rep.ok, str(rep)
+
+
+def test_minimize_solver_replaces_an_invalid_predicted_start_by_the_mapped_guess():
+    """Seen at a late scene-3 step: the first-order predictor moved segments past their angular
+    neighbours (NaN forces) at 22 of 25 points. Here a corrupted predictor does the same; the
+    evaluation starts from the committed state mapped by F F_old⁻¹ instead (same result as
+    minimising from that guess directly) and ends converged and stable."""
+    from fe2_dolfinx.micro.equilibrium import minimize_energy
+    from fe2_dolfinx.micro.protocol import ArrayState
+    m = NetworkRVE(generated(60, seed=2), angular=AngularSpring(K=0.005), rotation="energy",
+                   cap=None, solver="minimize")
+    r = m.evaluate(Kinematics(np.diag([1.05, 1.0])[None]), m.initial_state(1), Want(tangent=True))
+    arr = dict(r.state.arrays)
+    Y = arr["Y"].astype(float)
+    arr["Y"] = (Y + np.random.default_rng(0).standard_normal(Y.shape)).astype(Y.dtype)
+    st = ArrayState(1, arr)
+    F1 = np.diag([1.10, 1.0])[None]
+    th = np.zeros((1, 12))
+    th[:, :4] = (F1 - np.eye(2)).reshape(1, 4)
+    ang = m.state_angles(st)
+    xp = m._initial_guess(F1, None, th, st, np.arange(1))
+    assert not np.isfinite(m.mech.evaluate(xp, None, need_K=False, theta_ref=ang)["g"]).all()
+    res = m.evaluate(Kinematics(F1), st, Want(tangent=True))
+    assert res.converged.all() and res.stable.all()
+    xm = m._initial_guess(F1, None, th, st, np.arange(1), predictor=False)
+    direct = minimize_energy(m.mech, xm, m._caps(F1)[0], m.newton, theta_ref=ang,
+                             max_iter=m.newton.max_iter)
+    assert direct.converged.all()
+    assert np.abs(res.state["x"] - direct.x[:, m.topo.fnodes].reshape(1, -1)).max() < 1e-12
+
+
+def test_solver_option_is_checked():
+    net = generated(60, seed=2)
+    with pytest.raises(Exception, match="solver: expected 'newton' or 'minimize', got 'lbfgs'"):
+        NetworkRVE(net, rotation="energy", solver="lbfgs")
+    with pytest.raises(Exception, match="chord model"):
+        NetworkRVE(net, rotation="chord", solver="minimize")
+    m = create_model("network", generate=dict(fibrils=60, seed=2), rotation="energy", K=0.01,
+                     solver="minimize")
+    assert m.solver == "minimize"
