@@ -169,7 +169,7 @@ def run_demo(argv=None, comm=None) -> dict:
     if comm.rank == 0:
         summary = pp.run_summary(out)
         summary.update(size=size, overrides=ov, wall_demo_s=wall, failure=failure,
-                       out=str(out))
+                       out=str(out), target=scene.tables["load"]["target"])
         if not a.no_plots:
             summary["figures"] = [str(p) for p in pp.postprocess_run(out, all_snapshots=True)]
         (out / "demo_summary.json").write_text(json.dumps(summary, indent=1))
@@ -188,7 +188,8 @@ def check(summary: dict) -> None:
         raise AssertionError(f"load path failed at strain {summary['final_strain']:.3f}: "
                              f"{summary['failure']}")
     assert summary["status"] == "completed", summary["status"]
-    assert summary["load"] > 1 - 1e-9, summary["load"]
+    # the load path reached its target (1 unless --set load.target=... shortened it)
+    assert summary["load"] > summary["target"] - 1e-9, (summary["load"], summary["target"])
     f = pp.read_forces(summary["out"])
     dF = np.diff(f["F"])
     assert np.all(dF > -1e-6 * max(1.0, np.abs(f["F"]).max())), \
