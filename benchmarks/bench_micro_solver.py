@@ -54,16 +54,14 @@ def _run(scene: str, solver: str, out: Path) -> tuple[float, list[dict]]:
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    from fe2_dolfinx.scenes.postprocess import run_summary
     rows = []
     for s in samples:
-        rec = json.loads((out / s / "run.json").read_text())
-        st = rec["steps"]
-        rows.append(dict(sample=s or scene, status=rec["status"], steps=len(st),
-                         snes=sum(x["snes_iterations"] for x in st),
-                         micro_iterations=sum(x["micro_iterations"] for x in st),
-                         cutbacks=sum(x["cutbacks"] for x in st),
-                         unstable_max=max((x["micro_unstable"] or 0) for x in st),
-                         force=st[-1]["reactions"]["right"][0], wall_s=rec["wall_s"]))
+        r = run_summary(out / s)
+        rows.append(dict(sample=s or scene, status=r["status"], steps=r["steps"],
+                         snes=r["snes_iterations"], micro_iterations=r["micro_iterations"],
+                         cutbacks=r["cutbacks"], unstable_max=r["micro_unstable_max"],
+                         force=r["final_force"], wall_s=r["wall_s"]))
     return cpu, rows
 
 
