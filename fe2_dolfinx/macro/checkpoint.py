@@ -37,7 +37,13 @@ from .collective import together
 log = logging.getLogger(__name__)
 
 __all__ = ["Checkpointer", "load_checkpoint", "checkpoint_path", "read_meta",
-           "CHECKPOINT_FORMAT", "CHECKPOINT_NAME"]
+           "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "METHOD_PARAMS"]
+
+#: region parameters that choose how an equilibrium is found, not which one the scene asks
+#: for; a resumed run may change them (said in the log, recorded in its run.json). ``solver``:
+#: the first micro solve (newton | minimize). Replayed at the paper's size (scene 2, 9 x 15,
+#: 20 points of the first sweep at 27.25 %) both solvers give P equal to 5e-11.
+METHOD_PARAMS = ("solver",)
 
 CHECKPOINT_FORMAT = "fe2-checkpoint-1"
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -176,8 +182,9 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
 
     Sets the displacement, every region's committed (and warm-start) micro state, the solver's
     load, predictor history, next increment and cut-back count. ``scene`` (the current scene
-    record) must have the stored input apart from the ``output`` table and the load target;
-    models built differently from the same input (the code changed) are only warned about.
+    record) must have the stored input apart from the ``output`` table, the load target and the
+    method options :data:`METHOD_PARAMS` (a change of those is logged); models built
+    differently from the same input (the code changed) are only warned about.
 
     Returns:
         The metadata (``lam``, ``steps`` — the step records written before, ...).
@@ -194,6 +201,9 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
         diff = _scene_difference({"input": saved.get("input", {})}, {"input": scene.get("input", {})})
         if diff:
             raise InputError(f"resume: the checkpoint {str(path)!r} is of another scene: {diff}")
+        for what in _method_changes(saved.get("input", {}), scene.get("input", {})):
+            if comm.rank == 0:
+                log.warning("resume: %s (a method option: the run goes on with it)", what)
         # the same input can build other models when the code changed (a new default): allowed,
         # but said (run.json's provenance records both commits)
         for k, (a, b) in enumerate(zip(saved.get("models", []), scene.get("models", []))):
@@ -244,12 +254,29 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
     return meta
 
 
+def _method_changes(saved: dict, now: dict) -> list[str]:
+    """'regions[k].params.NAME = new here, old in the checkpoint' for every changed
+    :data:`METHOD_PARAMS` entry (an absent entry reads as the model's default, shown None)."""
+    out = []
+    for k, (a, b) in enumerate(zip(saved.get("regions", []), now.get("regions", []))):
+        pa, pb = a.get("params", {}) or {}, b.get("params", {}) or {}
+        for name in METHOD_PARAMS:
+            if pa.get(name) != pb.get(name):
+                out.append(f"regions[{k}].params.{name} = {pb.get(name)!r} here, "
+                           f"{pa.get(name)!r} in the checkpoint")
+    return out
+
+
 def _scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output and load target, else the first key."""
+    """'' if the scene inputs agree apart from output, load target and :data:`METHOD_PARAMS`,
+    else the first key."""
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
         d.get("input", {}).get("load", {}).pop("target", None)
+        for r in d.get("input", {}).get("regions", []) or []:
+            for name in METHOD_PARAMS:
+                (r.get("params") or {}).pop(name, None)
         return d
 
     a, b = strip(saved), strip(now)
