@@ -76,7 +76,8 @@ def parse(argv=None):
                         "state next to them (energy rotation; NetworkRVE.leave_saddles)")
     p.add_argument("--micro-solver", choices=("newton", "minimize"), default=None,
                    help="first solve of each micro evaluation (NetworkRVE.solver; 'minimize' "
-                        "needs the energy rotation); default: the scene's (newton)")
+                        "needs the energy rotation); default: the scene's, auto = minimize with "
+                        "the energy rotation, newton with chord")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--resume", default=None, metavar="RUN",
                    help="go on from the checkpoints of an earlier run (its top folder, holding "

@@ -16,8 +16,8 @@ Network parameters (for "network" and "affine"):
   :class:`~.equilibrium.NewtonOptions` fields), ``q_form`` ("objective" | "paper", network only:
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
   points by the stable state energy minimisation finds next to them; default false), ``solver``
-  ("newton" | "minimize", network only: the first solve of each evaluation; "minimize" needs an
-  energy-based rotation).
+  ("auto" | "minimize" | "newton", network only: the first solve of each evaluation; "auto",
+  the default, is "minimize" for an energy-based rotation and "newton" for the chord model).
 """
 from __future__ import annotations
 
@@ -115,7 +115,7 @@ def _parse_cap(cap):
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
                      averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
-                     solver="newton", base_dir=None):
+                     solver="auto", base_dir=None):
     from .equilibrium import NewtonOptions
     from .rve import NetworkRVE
 

@@ -145,16 +145,19 @@ class NetworkRVE:
             needed 12 SNES iterations instead of 3 (residual bouncing at 1e-7; forces 0.03 %
             apart). Off, saddles are reported (``MicroResponse.stable``), not repaired
             (``docs/theory.md`` §2).
-        solver: the first solve of every evaluation: ``"newton"`` (default: damped Newton on
-            the residual, :func:`~.equilibrium.solve_equilibrium`) or ``"minimize"``
-            (energy-based models only: Newton descent of the energy with inertia-controlled
-            shifts, :func:`~.equilibrium.minimize_energy`, which ends at stable equilibria).
-            A predicted start with NaN forces starts from the mapped guess instead. The
-            fall-backs for points that fail are the same. On the first sweep of a late
-            load step of scene 3 (11 × 11, 550 fibrils, 25 points replayed) ``"minimize"`` took
-            33 iterations per point instead of 87 (half the CPU time); 4 of the 25 points
-            ended in other equilibria (P up to 0.44 % apart), where Newton had stopped at a
-            saddle or another branch (``docs/performance.md``, session 5).
+        solver: the first solve of every evaluation: ``"minimize"`` (energy-based models:
+            Newton descent of the energy with inertia-controlled shifts,
+            :func:`~.equilibrium.minimize_energy`, which ends at stable equilibria) or
+            ``"newton"`` (damped Newton on the residual, :func:`~.equilibrium.solve_equilibrium`,
+            which can stop at saddles). ``"auto"`` (default) is ``"minimize"`` for an
+            energy-based rotation and ``"newton"`` for the chord model, which has no energy;
+            the resolved name is what the model holds. A predicted start with NaN forces starts
+            the descent from the mapped guess instead. The fall-backs for points that fail are
+            the same. Measured (``docs/performance.md``, sessions 5-6): on first sweeps of late
+            load steps at the paper's size the descent took 33 / 38 iterations per point
+            instead of 87 / 126 (scene 3 / scene 2; 2-2.6× less CPU), scene 2's 20 points in the
+            same equilibria (P to 5e-11), 4 of scene 3's 25 in others (P ≤ 0.44 %), where
+            Newton had stopped at a saddle or another branch.
     """
 
     network: Network
@@ -171,7 +174,7 @@ class NetworkRVE:
     max_substeps: int = 8
     batch_size: int = 64
     leave_saddles: bool = False
-    solver: str = "newton"
+    solver: str = "auto"
     name: str = "network"
 
     supports_Q = True
@@ -180,8 +183,10 @@ class NetworkRVE:
     def __post_init__(self):
         if not (np.isfinite(self.averaging_length) and self.averaging_length > 0):
             raise InputError(f"averaging_length: expected a positive length, got {self.averaging_length}")
-        if self.solver not in ("newton", "minimize"):
-            raise InputError(f"solver: expected 'newton' or 'minimize', got {self.solver!r}")
+        if self.solver not in ("auto", "newton", "minimize"):
+            raise InputError(f"solver: expected 'auto', 'newton' or 'minimize', got {self.solver!r}")
+        if self.solver == "auto":
+            self.solver = "newton" if self.rotation == "chord" else "minimize"
         if self.solver == "minimize" and self.rotation == "chord":
             raise InputError("solver = 'minimize' needs an energy: the chord model (paper "
                              "eq. 16) has none; use rotation = 'energy' or solver = 'newton'")

@@ -162,7 +162,7 @@ def test_stable_flag_matches_the_eigenvalues_of_K_ii():
     (some of which Newton finds at saddle points: the check must see both verdicts)."""
     net = generated(60, seed=2)
     m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
-                   leave_saddles=False)                 # keep Newton's saddles: both verdicts
+                   leave_saddles=False, solver="newton")  # keep Newton's saddles: both verdicts
     Fs = np.array([np.diag([1.05, 1.0]), [[1.0, 0.05], [0.0, 1.0]], np.diag([0.99, 1.0]),
                    np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98]),
                    np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
@@ -237,11 +237,11 @@ def test_leave_saddles_on_a_generated_network():
     converged point ends stable (checked against dense eigenvalues) and no point is lost."""
     net = generated(60, seed=2)
     m = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
-                   leave_saddles=True)
+                   leave_saddles=True, solver="newton")
     Fs = np.array([np.diag([0.99, 1.0]), np.diag([0.98, 1.0]), np.diag([1.0, 0.98]),
                    np.diag([0.98, 0.98]), np.diag([1.03, 0.97]), np.diag([1.05, 0.95])])
     m0 = NetworkRVE(net, angular=AngularSpring(K=0.005), rotation="energy", cap=None,
-                    leave_saddles=False)
+                    leave_saddles=False, solver="newton")
     r0 = m0.evaluate(Kinematics(Fs), m0.initial_state(len(Fs)), Want(tangent=True))
     r = m.evaluate(Kinematics(Fs), m.initial_state(len(Fs)), Want(tangent=True))
     assert np.sum(r0.converged & ~r0.stable) >= 1                # there were saddles
@@ -263,7 +263,7 @@ def test_leave_saddles_retries_a_push_that_crosses_segments(monkeypatch):
     (seen on 500-fibril networks of scene 2 with the default push, at pairs with tiny angles)."""
     import fe2_dolfinx.micro.rve as R
     net = generated(60, seed=2)
-    kw = dict(angular=AngularSpring(K=0.005), rotation="energy", cap=None)
+    kw = dict(angular=AngularSpring(K=0.005), rotation="energy", cap=None, solver="newton")
     Fs = np.array([np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98])])
     m0 = NetworkRVE(net, leave_saddles=False, **kw)
     r0 = m0.evaluate(Kinematics(Fs), m0.initial_state(len(Fs)), Want(tangent=True))

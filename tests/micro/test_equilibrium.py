@@ -166,17 +166,21 @@ def test_hard_case_compression_energy_model():
     assert all(-m.law.alpha * nb / m.averaging_length <= r.P[0, 0, 0] <= 1e-9 for r in rs)
 
 
-def test_hard_case_strong_compression_energy_model_passes_folds():
+@pytest.mark.parametrize("solver", ["newton", "minimize"])
+def test_hard_case_strong_compression_energy_model_passes_folds(solver):
     """Compression to 30 % of a 100-fibril network (energy model): beyond ~18 % residual-based
     Newton stalls at folds of the equilibrium path (it did, before minimize_energy); the energy
-    minimisation fall-back must carry every step to a converged, stable (buckled) state."""
+    minimisation fall-back must carry every step to a converged, stable (buckled) state. With
+    the descent as the first solve (the default for the energy model) no fall-back is needed."""
     net = generated(100, seed=8)
-    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", max_substeps=1)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", max_substeps=1,
+                   solver=solver)
     rs = _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
     _assert_reported(rs)
     assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
     assert all(r.stable.all() for r in rs)
-    assert sum(r.info["energy_minimised"] for r in rs) >= 1     # the fall-back was needed
+    used = sum(r.info["energy_minimised"] for r in rs)
+    assert used >= 1 if solver == "newton" else used == 0     # the fall-back was (not) needed
     nb = len(net.boundary)
     assert all(-m.law.alpha * nb / m.averaging_length <= r.P[0, 0, 0] <= 1e-9 for r in rs)
 
