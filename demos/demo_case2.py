@@ -162,7 +162,7 @@ def run_demo(argv=None, comm=None) -> dict:
         run_scene(scene, comm, out, on_step=[snaps], resume=a.resume)
     except LoadStepError as exc:
         failure = str(exc)
-    snaps.final(None)
+    snaps.final(comm=comm)
     snaps.close()
     wall = time.perf_counter() - t0
     comm.barrier()

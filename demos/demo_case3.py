@@ -142,7 +142,7 @@ def run_one(a, kind, out, comm):
         run_scene(scene, comm, out, on_step=[snaps], resume=prev)
     except LoadStepError as exc:
         failure = str(exc)
-    snaps.final(None)
+    snaps.final(comm=comm)
     snaps.close()
     return size, ov, failure
 # -

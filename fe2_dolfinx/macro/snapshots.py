@@ -156,9 +156,27 @@ class MicroSnapshots:
             self._write_meshes(rec.step, rec.load, F, H)
         self._last = (rec.step, rec.load)
 
-    def final(self, solver) -> None:
-        """Save the micromeshes of the last accepted step if not yet saved. Collective."""
-        if not self._setup or not hasattr(self, "_last"):
+    def final(self, solver=None, comm=None) -> None:
+        """Save the micromeshes of the last accepted step if not yet saved. Collective.
+
+        A resumed run that took no step (it was resumed at its end) still copies the resumed
+        run's snapshots and probe rows (on rank 0 of ``comm``, default ``MPI.COMM_WORLD``), so
+        that a chain of resumes keeps them, as it keeps the checkpoint.
+        """
+        if not self._setup:
+            if self.previous is not None:
+                if comm is None:
+                    from mpi4py import MPI
+                    comm = MPI.COMM_WORLD
+                if comm.rank == 0 and self.previous.is_dir():
+                    self.outdir.mkdir(parents=True, exist_ok=True)
+                    import shutil
+                    for f in sorted(self.previous.glob("topology_*.npz")):
+                        shutil.copy2(f, self.outdir / f.name)
+                    self._copy_previous(np.inf)
+                comm.barrier()
+            return
+        if not hasattr(self, "_last"):
             return
         step, load = self._last
         if step not in self.saved:

@@ -82,3 +82,11 @@ def test_demo_case2_resumed_equals_uninterrupted(tmp_out):
     names = {p.name for p in (tmp_out / "whole" / "snapshots").glob("step_*.npz")}
     got = {p.name for p in (tmp_out / "rest" / "snapshots").glob("step_*.npz")}
     assert names and got == names | {"step_0001.npz"}
+    # resumed again at its end (no step to take): it keeps the snapshots and probe rows
+    again = demo.run_demo(["--tiny", "--no-plots", "--out", str(tmp_out / "again"),
+                           "--resume", str(tmp_out / "rest")])
+    assert again["steps"] == rest["steps"]
+    kept = {p.name for p in (tmp_out / "again" / "snapshots").glob("step_*.npz")}
+    assert kept == got
+    pc = np.loadtxt(tmp_out / "again" / "snapshots" / "probe.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(pc, pb)
