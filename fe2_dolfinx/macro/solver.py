@@ -54,6 +54,11 @@ class LoadPath:
         grow_below: a step is easy if SNES needed at most this many iterations.
         cutback: factor applied to the increment after a failed step.
         max_cutbacks: consecutive cut-backs allowed before giving up.
+        hold_after_cutback: after a step that converged only after cut-backs, keep its increment
+            for the next step instead of growing it: the failure showed the larger increment is
+            too far, and trying it again at once costs another failed sweep. (Measured on the
+            full-size scene-3 mixed sample from 24 % on, without it: a failed attempt before
+            almost every step, `docs/results.md`.) Growth resumes after the next easy step.
         predictor: initial guess of a step. ``"extrapolate"`` (default): linear in lam from the
             last two converged states (a secant: it follows the stiffening of a network better
             than the tangent and costs nothing), the tangent predictor for the first step;
@@ -70,6 +75,7 @@ class LoadPath:
     grow_below: int = 4
     cutback: float = 0.5
     max_cutbacks: int = 8
+    hold_after_cutback: bool = True
     predictor: str = "extrapolate"
 
     def __post_init__(self):
@@ -362,7 +368,7 @@ class MacroSolver:
                 u_older, lam_older = u_old, self.lam
                 u_old = u.x.array.copy()
                 self.lam = trial
-                if its <= path.grow_below:
+                if its <= path.grow_below and not (cut and path.hold_after_cutback):
                     dlam = min(dlam * path.growth, path.max_step)
                 self._u_older, self._lam_older, self._dlam = u_older, lam_older, dlam
                 self.records.append(rec)

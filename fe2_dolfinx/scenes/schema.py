@@ -108,6 +108,7 @@ SCHEMA = {
         "grow_below": (lambda w, v: _int(w, v, 0), 4),
         "cutback": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 0.5),
         "max_cutbacks": (lambda w, v: _int(w, v, 0), 8),
+        "hold_after_cutback": (_bool, True),
         "predictor": (_choice("tangent", "extrapolate", "previous"), "extrapolate"),
     },
     "physics": {

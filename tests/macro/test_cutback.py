@@ -112,3 +112,28 @@ def test_a_failure_on_one_rank_cuts_back_on_all():
                     prefix="cut1_", warm_start="committed")
     recs = S.solver.solve()
     assert S.solver.total_cutbacks >= 1 and recs[-1].load == 1.0
+
+
+def test_the_increment_after_a_cut_back_is_held():
+    """``hold_after_cutback``: the step after one that converged only after cut-backs keeps its
+    increment (no growth), so the too-large increment is not tried again at once; with points
+    that fail beyond a fixed F jump per step this spends fewer failed attempts on the path."""
+    comm = MPI.COMM_WORLD
+    cuts = {}
+    for hold in (False, True):
+        path = LoadPath(initial_step=0.1, min_step=1e-3, growth=2.0, grow_below=20,
+                        predictor="previous", hold_after_cutback=hold)
+        S = setup_strip(comm, Picky(jump=0.05), ux=0.9, path=path, prefix=f"hold{int(hold)}_",
+                        warm_start="committed")
+        recs = S.solver.solve()
+        assert recs[-1].load == 1.0
+        cuts[hold] = S.solver.total_cutbacks
+        for a, b in zip(recs[:-1], recs[1:]):
+            if b is recs[-1]:
+                break                                  # the last step is cut to the target
+            if a.cutbacks and hold:
+                assert b.dlam == pytest.approx(a.dlam, rel=1e-12), (a.step, a.dlam, b.dlam)
+            if not hold and b.cutbacks == 0:
+                assert b.dlam == pytest.approx(2.0 * a.dlam, rel=1e-12) or b.dlam < a.dlam
+    assert cuts[False] >= 2, cuts                      # the case has repeated failures
+    assert cuts[True] < cuts[False], cuts
