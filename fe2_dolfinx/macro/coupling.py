@@ -267,6 +267,20 @@ class Coupler:
         for name, arr in buf.items():
             self.rule.set_owned(self.fields[name], arr)
 
+    def failed_points(self) -> list[tuple[str, list, list]]:
+        """(region name, reference coordinates [x, y], F as nested lists) of every owned point
+        that failed in the last evaluation. Collective (the coordinates' JIT on first use)."""
+        X = self.rule.coordinates()
+        F = self._memo.F if self._memo is not None else None
+        out = []
+        if F is None:
+            return out
+        for r, resp in zip(self.regions, self._memo.responses):
+            bad = np.flatnonzero(~np.asarray(resp.converged, dtype=bool))
+            for i in r.points[bad]:
+                out.append((r.name, X[i].round(6).tolist(), F[i].round(6).tolist()))
+        return out
+
     # ------------------------------------------------------------------ life cycle
     def commit(self) -> None:
         """Make the memo's trial states the committed states (after SNES converged at ``u``)."""

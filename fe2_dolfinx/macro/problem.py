@@ -153,6 +153,23 @@ class GripProblem:
         if not ok:
             self.failed_evaluations += 1
             b.set(np.nan)
+            self._log_failures()
+
+    #: failed points named in the log per failed evaluation (all are counted)
+    LOG_FAILED_POINTS = 4
+
+    def _log_failures(self) -> None:
+        """Name the failed micro points (region, Gauss point, F) on rank 0. Collective: every
+        rank is here together (the verdict is agreed)."""
+        pts = [p for part in self.comm.allgather(self.coupler.failed_points()) for p in part]
+        if self.comm.rank == 0 and pts:
+            pts.sort(key=lambda p: (p[1][1], p[1][0]))          # rank-independent order
+            shown = "; ".join(f"{name} at X=({X[0]:.4g}, {X[1]:.4g}) F=[[{F[0][0]:.4f}, "
+                              f"{F[0][1]:.4f}], [{F[1][0]:.4f}, {F[1][1]:.4f}]]"
+                              for name, X, F in pts[:self.LOG_FAILED_POINTS])
+            more = len(pts) - self.LOG_FAILED_POINTS
+            log.info("  micro failures at %d points: %s%s", len(pts), shown,
+                     f"; and {more} more" if more > 0 else "")
 
     def J(self, snes, x, A, P) -> None:
         """Jacobian at ``x`` from the tangent fields (BC rows/cols identity). Collective."""

@@ -137,3 +137,31 @@ def test_the_increment_after_a_cut_back_is_held():
                 assert b.dlam == pytest.approx(2.0 * a.dlam, rel=1e-12) or b.dlam < a.dlam
     assert cuts[False] >= 2, cuts                      # the case has repeated failures
     assert cuts[True] < cuts[False], cuts
+
+
+def test_failed_points_are_named_in_the_log(caplog):
+    """A failed evaluation logs where it failed: region, Gauss point and F of the failed
+    points (rank 0, gathered from all ranks), each listed point one that really failed."""
+    import re
+    comm = MPI.COMM_WORLD
+    path = LoadPath(initial_step=1.0, min_step=1e-3, predictor="previous")
+    S = setup_strip(comm, Picky(jump=0.12), ux=0.9, path=path, prefix="name_",
+                    warm_start="committed")
+    with caplog.at_level("INFO", logger="fe2_dolfinx.macro.problem"):
+        S.solver.solve()
+    assert S.problem.failed_evaluations >= 1
+    msgs = [r.getMessage() for r in caplog.records if "micro failures at" in r.getMessage()]
+    if comm.rank != 0:
+        assert not msgs
+        return
+    assert len(msgs) == S.problem.failed_evaluations
+    first = msgs[0]
+    n = int(re.search(r"micro failures at (\d+) points", first).group(1))
+    listed = re.findall(r"all at X=\(([-\d.e]+), ([-\d.e]+)\) F=\[\[([-\d.]+), ([-\d.]+)\], "
+                        r"\[([-\d.]+), ([-\d.]+)\]\]", first)
+    assert 1 <= len(listed) == min(n, S.problem.LOG_FAILED_POINTS), first
+    if n > S.problem.LOG_FAILED_POINTS:
+        assert f"and {n - S.problem.LOG_FAILED_POINTS} more" in first
+    for row in listed:            # each listed point moved more than the jump from identity
+        F = np.array([float(v) for v in row[2:]]).reshape(2, 2)
+        assert np.abs(F - np.eye(2)).max() > 0.12, first
