@@ -1,10 +1,15 @@
-"""Makes the two figures of this folder from the forces.csv files copied beside it and in
+"""Makes the three figures of this folder from the forces.csv files copied beside it and in
 ../case3_3x3_550 (run from the repository root: python docs/figures/case3_full/plot_case3_full.py):
 
 * normal_mesh_realisation_size.png: the all-normal sample at 11 × 11 beside the 3 × 3 runs
   (another realisation, another RVE size);
 * normal_wound_11x11.png: grip force against strain, log scale, all-normal and all-wound at
-  11 × 11 (the paper's mesh) beside the same micromeshes on 3 × 3."""
+  11 × 11 (the paper's mesh) beside the same micromeshes on 3 × 3;
+* three_samples_11x11.png: all-normal, all-wound and normal with the central 5 × 5 elements
+  wound (mixed) at 11 × 11, log scale, beside the mixed sample on 3 × 3 (one wound element).
+
+The mixed sample's deformed micromeshes (mixed_deformed_30pct.png, mixed_closeups_30pct.png) are
+the run's own drawings (fe2_dolfinx.scenes.postprocess), reduced to 32 colours."""
 import csv
 
 import matplotlib
@@ -50,3 +55,10 @@ figure([(f"{HERE}/forces_normal_11x11.csv", "normal, 11 × 11", "k-o", {}),
         (f"{S3}/forces_wound_s0.csv", "wound, 3 × 3", "r--s", dict(mfc="none"))],
        "Case 3: all-normal and all-wound samples, 550 fibrils",
        f"{HERE}/normal_wound_11x11.png", log=True)
+figure([(f"{HERE}/forces_normal_11x11.csv", "normal, 11 × 11", "k-o", {}),
+        (f"{HERE}/forces_wound_11x11.csv", "wound, 11 × 11", "r-o", {}),
+        (f"{HERE}/forces_mixed_11x11.csv", "mixed (central 5 × 5 wound), 11 × 11", "C2-o", {}),
+        (f"{S3}/forces_mixed_s0.csv", "mixed (central element wound), 3 × 3", "C2--s",
+         dict(mfc="none"))],
+       "Case 3: the three samples at the paper's mesh, 550 fibrils",
+       f"{HERE}/three_samples_11x11.png", log=True)
