@@ -349,6 +349,12 @@ class NetworkRVE:
         x[:, topo.fnodes] = xf.reshape(len(xf), -1, 2)
         return x
 
+    def _valid_start(self, x, cap, theta_ref) -> np.ndarray:
+        """(n,) bool: the forces at positions x are finite (no segment moved past its angular
+        neighbour); the solvers cannot repair an invalid start. One force-only evaluation."""
+        g = self.mech.evaluate(x, cap, need_K=False, theta_ref=theta_ref)["g"]
+        return np.all(np.isfinite(g), axis=1)
+
     def _solve(self, F, H, theta, cap, state):
         """Equilibrium at (F, H) for all points, with fall-backs for the points that fail:
         (1) restart from the committed configuration mapped by the incremental deformation
@@ -364,11 +370,9 @@ class NetworkRVE:
             # a predicted start that is invalid (a segment moved past its angular neighbour:
             # NaN forces; 22 of 25 points at a late scene-3 step) is replaced by the mapped
             # guess; minimize_energy cannot repair an invalid start
-            g0 = self.mech.evaluate(x0, cap, need_K=False, theta_ref=angles)["g"]
-            bad = np.flatnonzero(~np.all(np.isfinite(g0), axis=1))
+            bad = np.flatnonzero(~self._valid_start(x0, cap, angles))
             if len(bad):
                 x0[bad] = self._initial_guess(F, H, theta, state, bad, predictor=False)
-            del g0
             eq = minimize_energy(self.mech, x0, cap, self.newton, theta_ref=angles,
                                  max_iter=self.newton.max_iter)
         else:
@@ -464,8 +468,7 @@ class NetworkRVE:
         for _ in range(3):
             xs = x[idx].copy()
             xs[:, topo.fnodes] += kick[:, None, None] * push
-            gs = self.mech.evaluate(xs, capi, need_K=False, theta_ref=eq.theta[idx])["g"]
-            bad = ~np.all(np.isfinite(gs), axis=1)
+            bad = ~self._valid_start(xs, capi, eq.theta[idx])
             if not np.any(bad):
                 break
             kick[bad] *= 0.1
