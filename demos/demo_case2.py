@@ -47,6 +47,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+#: loads of the deformed-micromesh snapshots before the end (the paper's 1/3 and 2/3 of the
+#: extension: 10 / 20 % in Case 3, 0.5 / 1 mm in Case 2); the load path lands on them exactly
+#: (``load.stops``), so the drawings are at these strains and not at the first step past them
+SNAPSHOT_LOADS = (1 / 3, 2 / 3)
 #: size presets: mesh divisions, fibrils, extension (mm), rotation model, load steps
 PRESETS = {
     "tiny": dict(mesh=[2, 2], fibrils=40, extension=0.3, rotation="energy", K=0.005,
@@ -105,6 +109,7 @@ def scene_overrides(a) -> tuple[str, list]:
           f"mean_angle = 88.0, seed = {a.seed} }}",
           f"bcs[1].displacement=[{pr['extension']},0.0]",
           f"load.initial_step={pr['initial_step']}", f"load.max_step={pr['max_step']}",
+          f"load.stops=[{SNAPSHOT_LOADS[0]!r},{SNAPSHOT_LOADS[1]!r}]",
           f"scene.name=\"case2_{size}\""]
     if a.model == "affine":
         # the affine model: same micromesh and law, nodes follow F (no K, no rotation, no Q)
@@ -155,7 +160,7 @@ def run_demo(argv=None, comm=None) -> dict:
     if a.model == "affine":
         _affine_params(raw)
     scene = parse_scene(raw, ROOT / "fe2_dolfinx" / "scenes" / "case2.toml")
-    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0), previous=a.resume)
+    snaps = MicroSnapshots(out, at_loads=SNAPSHOT_LOADS + (1.0,), previous=a.resume)
     t0 = time.perf_counter()
     failure = None
     try:

@@ -46,6 +46,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+#: loads of the deformed-micromesh snapshots before the end (the paper's 1/3 and 2/3 of the
+#: extension: 10 / 20 % in Case 3, 0.5 / 1 mm in Case 2); the load path lands on them exactly
+#: (``load.stops``), so the drawings are at these strains and not at the first step past them
+SNAPSHOT_LOADS = (1 / 3, 2 / 3)
 KINDS = ("normal", "wound", "mixed")
 PRESETS = {
     "tiny": dict(mesh=[3, 3], fibrils=40, extension=1.0, rotation="energy", K=0.005,
@@ -101,6 +105,7 @@ def overrides(a, kind: str) -> tuple[str, list]:
     ov = [f"mesh.divisions=[{pr['mesh'][0]},{pr['mesh'][1]}]",
           f"bcs[1].displacement=[{pr['extension']},0.0]",
           f"load.initial_step={pr['initial_step']}", f"load.max_step={pr['max_step']}",
+          f"load.stops=[{SNAPSHOT_LOADS[0]!r},{SNAPSHOT_LOADS[1]!r}]",
           f"scene.name=\"case3_{kind}_{size}\""]
     specs = {"normal": (0.832, 52.1, 11), "wound": (1.51, 0.0, 12)}
     regs = ["wound", "normal"] if kind == "mixed" else [kind]
@@ -136,7 +141,7 @@ def run_one(a, kind, out, comm):
         logging.getLogger(__name__).info("resume: %s has no %s/ (not started there): "
                                          "running it from the start", a.resume, kind)
         prev = None
-    snaps = MicroSnapshots(out, at_loads=(1 / 3, 2 / 3, 1.0), previous=prev)
+    snaps = MicroSnapshots(out, at_loads=SNAPSHOT_LOADS + (1.0,), previous=prev)
     failure = None
     try:
         run_scene(scene, comm, out, on_step=[snaps], resume=prev)

@@ -268,12 +268,14 @@ def _method_changes(saved: dict, now: dict) -> list[str]:
 
 
 def _scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output, load target and :data:`METHOD_PARAMS`,
+    """'' if the scene inputs agree apart from output, load target and stops and
+    :data:`METHOD_PARAMS`,
     else the first key."""
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
-        d.get("input", {}).get("load", {}).pop("target", None)
+        for name in ("target", "stops"):    # where the path ends or lands, not how it steps
+            d.get("input", {}).get("load", {}).pop(name, None)
         for r in d.get("input", {}).get("regions", []) or []:
             for name in METHOD_PARAMS:
                 (r.get("params") or {}).pop(name, None)

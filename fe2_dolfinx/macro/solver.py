@@ -66,6 +66,11 @@ class LoadPath:
             the grip increment (one tangent sweep + one LU per step); ``"previous"``: the last
             converged state with the new grip values (the whole grip move then lands in the
             first element column, which a network RVE may not survive).
+        stops: loads in (0, 1) the path lands on exactly: an increment that would pass the next
+            stop is shortened to end on it (the increment itself is kept for the step after).
+            For outputs wanted at given strains (the paper's Fig. 7 at 10 / 20 / 30 %); without
+            stops a snapshot is taken at the first step at or past its load (12.75 % instead of
+            10 % with 3 % steps, `docs/results.md`).
     """
 
     initial_step: float = 0.1
@@ -77,8 +82,13 @@ class LoadPath:
     max_cutbacks: int = 8
     hold_after_cutback: bool = True
     predictor: str = "extrapolate"
+    stops: tuple = ()
 
     def __post_init__(self):
+        stops = tuple(sorted(float(x) for x in self.stops))
+        if any(not 0.0 < x < 1.0 for x in stops):
+            raise ValueError(f"LoadPath.stops: expected loads in (0, 1), got {list(self.stops)}")
+        object.__setattr__(self, "stops", stops)
         if not 0 < self.min_step <= self.initial_step <= 1:
             raise ValueError(f"LoadPath: expected 0 < min_step <= initial_step <= 1, got "
                              f"min_step={self.min_step}, initial_step={self.initial_step}")
@@ -353,9 +363,11 @@ class MacroSolver:
         prob.reset_stats()
         # tolerance on reaching the target: far below any step (min_step >= 1e-12 in practice)
         while self.lam < target - 1e-12:
-            trial = min(self.lam + dlam, target)
-            if target - trial < 0.2 * dlam and target - self.lam <= path.max_step:
-                trial = target          # no sliver of a last step
+            # the next stop (or the target): a step ends on it, never past it
+            end = min([x for x in path.stops if self.lam + 1e-12 < x < target], default=target)
+            trial = min(self.lam + dlam, end)
+            if end - trial < 0.2 * dlam and end - self.lam <= path.max_step:
+                trial = end             # no sliver of a step before a stop or the target
             reason, its = self._attempt(trial, u_old, u_older, self.lam, lam_older)
             if reason > 0:
                 with tm("communication"):

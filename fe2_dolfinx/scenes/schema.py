@@ -65,6 +65,20 @@ def _pair(where, v, item):
     return [item(f"{where}[{i}]", x) for i, x in enumerate(v)]
 
 
+def _stops(where, v):
+    """Loads the path lands on (``LoadPath.stops``): numbers strictly between 0 and 1."""
+    if not isinstance(v, list):
+        raise SceneError(f"{where}: expected a list of loads in (0, 1), got {v!r}")
+    out = []
+    for i, x in enumerate(v):
+        x = _num(f"{where}[{i}]", x)
+        if not 0.0 < x < 1.0:
+            raise SceneError(f"{where}[{i}]: expected a load in (0, 1) (the target itself is "
+                             f"always reached), got {x!r}")
+        out.append(x)
+    return sorted(out)
+
+
 def _table(where, v):
     if not isinstance(v, dict):
         raise SceneError(f"{where}: expected a table, got {v!r}")
@@ -110,6 +124,7 @@ SCHEMA = {
         "max_cutbacks": (lambda w, v: _int(w, v, 0), 8),
         "hold_after_cutback": (_bool, True),
         "predictor": (_choice("tangent", "extrapolate", "previous"), "extrapolate"),
+        "stops": (_stops, []),
     },
     "physics": {
         "use_Q": (_bool, False),

@@ -39,6 +39,9 @@ def test_demo_case3_tiny_script(tmp_path):
     for kind in s["runs"]:
         assert list((out / kind).glob("deformed_micromeshes_step*.png")), kind
         assert list((out / kind).glob("rve_closeups_step*.png")), kind
+        # the drawings are at 1/3, 2/3 and all of the extension exactly (load.stops)
+        loads = sorted(float(np.load(f)["load"]) for f in (out / kind / "snapshots").glob("step_*.npz"))
+        assert loads == [1 / 3, 2 / 3, 1.0], (kind, loads)
 
 
 @pytest.mark.mpi

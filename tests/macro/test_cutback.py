@@ -139,6 +139,26 @@ def test_the_increment_after_a_cut_back_is_held():
     assert cuts[True] < cuts[False], cuts
 
 
+def test_the_path_lands_on_its_stops():
+    """``stops``: an increment that would pass a stop ends on it (outputs wanted at given
+    strains, the paper's Fig. 7 at 10 / 20 / 30 %); the increment is kept for the next step,
+    so the path is otherwise the one without stops. Without stops the same path passes them."""
+    comm = MPI.COMM_WORLD
+    loads = {}
+    for stops in ((), (0.3, 2 / 3)):
+        path = LoadPath(initial_step=0.25, max_step=0.25, stops=stops)
+        S = setup_strip(comm, NeoHookean(1.0, 2.0), ux=0.9, path=path,
+                        prefix=f"stops{len(stops)}_")
+        loads[stops] = [r.load for r in S.solver.solve()]
+    assert loads[()] == pytest.approx([0.25, 0.5, 0.75, 1.0])
+    assert not {0.3, 2 / 3} & set(loads[()])
+    got = loads[(0.3, 2 / 3)]
+    assert 0.3 in got and 2 / 3 in got                 # exactly: snapshots compare loads
+    assert got == pytest.approx([0.25, 0.3, 0.55, 2 / 3, 0.9166666666666667, 1.0])
+    with pytest.raises(ValueError, match=r"LoadPath.stops: expected loads in \(0, 1\), got \[1.0\]"):
+        LoadPath(stops=(1.0,))
+
+
 def test_failed_points_are_named_in_the_log(caplog):
     """A failed evaluation logs where it failed: region, Gauss point and F of the failed
     points (rank 0, gathered from all ranks), each listed point one that really failed."""

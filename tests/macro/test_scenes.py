@@ -44,6 +44,9 @@ def _with(path, value):
     (("regions", 0, "params"), {"mu": -1.0}, "scene.regions[0] (model 'neo-hookean'): NeoHookean: expected mu > 0"),
     (("regions", 0, "colour"), "red", "scene.regions[0].colour: unknown key"),
     (("output", "every"), 0, "scene.output.every: expected an integer >= 1"),
+    (("load", "stops"), 0.5, "scene.load.stops: expected a list of loads in (0, 1), got 0.5"),
+    (("load", "stops"), [0.5, 1.0], "scene.load.stops[1]: expected a load in (0, 1) (the target"),
+    (("load", "stops"), [0.5, "half"], "scene.load.stops[1]: expected a finite number, got 'half'"),
     (("outputs",), {}, "scene.outputs: unknown key; expected one of"),
 ])
 def test_bad_scene_names_the_key(path, value, message):
