@@ -230,8 +230,8 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     ax.set_ylabel("y (mm)")
     L = domain_length(run_dir)
     strain = np.mean(s["u_vertices"][..., 0].max()) / L
-    ax.set_title(title or f"{run_dir.name}: deformed mesh and micromeshes, step {int(s['step'])},"
-                          f" grip strain {100 * strain:.1f} %")
+    ax.set_title(title or f"{run_dir.name}: deformed mesh and micromeshes\n"
+                          f"step {int(s['step'])}, grip strain {100 * strain:.1f} %")
     fig.tight_layout()
     out = Path(out or run_dir / f"deformed_micromeshes_step{int(s['step']):04d}.png")
     fig.savefig(out, dpi=130)
