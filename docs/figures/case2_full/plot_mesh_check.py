@@ -4,6 +4,9 @@ Reads two forces.csv records (defaults: the ones kept here) and prints, at every
 the coarse run that lies inside the fine run's path, the fine run's force interpolated there
 (log-linear in load: the force is close to a power of the strain), the relative change and the
 per-step figures; writes mesh_check_6x10_vs_9x15.png and mesh_check_6x10_vs_9x15.csv.
+It also prints how good that interpolation is: each inner point of the fine run is predicted
+from its two neighbours (leave one out, so over twice the gap the coarse loads sit in) and the
+largest miss over the stretch where interpolated rows lie is reported.
 
     .venv/bin/python docs/figures/case2_full/plot_mesh_check.py [COARSE_CSV [FINE_CSV]]
 """
@@ -24,7 +27,7 @@ def read(path):
 
 
 def main(argv):
-    coarse = read(argv[0] if argv else HERE / "forces_6x10_energy_s7.csv")
+    coarse = read(argv[0] if argv else HERE / "forces_6x10_energy_s8.csv")
     fine = read(argv[1] if len(argv) > 1 else HERE / "forces_9x15_energy_s6.csv")
     lc, Fc = coarse["load"], coarse["right_Rx"]
     lf, Ff = fine["load"], fine["right_Rx"]
@@ -39,6 +42,19 @@ def main(argv):
               + ("" if exact else "  (9x15 interpolated)"))
         rows.append(dict(strain=STRAIN_PER_LOAD * l, F_6x10=a, F_9x15=b, change=r,
                          fine_interpolated=not exact))
+    interp = [r["strain"] / STRAIN_PER_LOAD for r in rows if r["fine_interpolated"]]
+    if interp:
+        miss = []
+        for i in range(1, len(lf) - 1):
+            if not (min(interp) <= lf[i + 1] and lf[i - 1] <= max(interp)):
+                continue
+            keep = np.arange(len(lf)) != i
+            Fi = np.exp(np.interp(np.log(lf[i]), np.log(lf[keep]), np.log(Ff[keep])))
+            miss.append(abs(Fi / Ff[i] - 1.0))
+        if miss:
+            print(f"interpolation check on the fine run (leave one out, twice the gap) over "
+                  f"{100 * STRAIN_PER_LOAD * min(interp):.2f}-{100 * STRAIN_PER_LOAD * max(interp):.2f} %:"
+                  f" largest miss {100 * max(miss):.3f} %")
     with open(HERE / "mesh_check_6x10_vs_9x15.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
