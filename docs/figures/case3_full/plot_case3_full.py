@@ -1,7 +1,7 @@
 """Makes the three figures of this folder from the forces.csv files copied beside it and in
 ../case3_3x3_550 (run from the repository root: python docs/figures/case3_full/plot_case3_full.py):
 
-* normal_mesh_realisation_size.png: the all-normal sample at 11 × 11 beside the 3 × 3 runs
+* normal_mesh_realisation_size.png: the all-normal sample at 11 × 11 beside the 5 × 5 and 3 × 3 runs
   (another realisation, another RVE size);
 * normal_wound_11x11.png: grip force against strain, log scale, all-normal and all-wound at
   11 × 11 (the paper's mesh) beside the same micromeshes on 3 × 3;
@@ -44,6 +44,7 @@ def figure(curves, title, out, log=False):
 
 
 figure([(f"{HERE}/forces_normal_11x11.csv", "11 × 11, 550 fibrils (seed 11)", "k-o", {}),
+        (f"{HERE}/forces_normal_5x5_s8.csv", "5 × 5, 550 fibrils (seed 11)", "C4-.d", {}),
         (f"{S3}/forces_normal_s0.csv", "3 × 3, 550 fibrils (seed 11)", "C0--s", {}),
         (f"{S3}/forces_normal_s1.csv", "3 × 3, 550 fibrils (seed 12)", "C1--^", {}),
         (f"{S3}/forces_normal_270_s0.csv", "3 × 3, 270 fibrils (seed 11)", "C2--v", {})],
