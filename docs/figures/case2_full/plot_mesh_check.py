@@ -26,13 +26,18 @@ def read(path):
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
+def log_interp(x, l, F):
+    """F at loads x, interpolated linearly in (log load, log F) between the points (l, F)."""
+    return np.exp(np.interp(np.log(x), np.log(l), np.log(F)))
+
+
 def main(argv):
     coarse = read(argv[0] if argv else HERE / "forces_6x10_energy_s8.csv")
     fine = read(argv[1] if len(argv) > 1 else HERE / "forces_9x15_energy_s6.csv")
     lc, Fc = coarse["load"], coarse["right_Rx"]
     lf, Ff = fine["load"], fine["right_Rx"]
     inside = (lc >= lf[0]) & (lc <= lf[-1])
-    Ffi = np.exp(np.interp(np.log(lc[inside]), np.log(lf), np.log(Ff)))
+    Ffi = log_interp(lc[inside], lf, Ff)
     rel = Fc[inside] / Ffi - 1.0
     rows = []
     print(f"{'strain %':>9} {'F 6x10':>10} {'F 9x15':>10} {'change':>8}")
@@ -42,14 +47,14 @@ def main(argv):
               + ("" if exact else "  (9x15 interpolated)"))
         rows.append(dict(strain=STRAIN_PER_LOAD * l, F_6x10=a, F_9x15=b, change=r,
                          fine_interpolated=not exact))
-    interp = [r["strain"] / STRAIN_PER_LOAD for r in rows if r["fine_interpolated"]]
+    interp = [l for l, r in zip(lc[inside], rows) if r["fine_interpolated"]]
     if interp:
         miss = []
         for i in range(1, len(lf) - 1):
             if not (min(interp) <= lf[i + 1] and lf[i - 1] <= max(interp)):
                 continue
             keep = np.arange(len(lf)) != i
-            Fi = np.exp(np.interp(np.log(lf[i]), np.log(lf[keep]), np.log(Ff[keep])))
+            Fi = log_interp(lf[i], lf[keep], Ff[keep])
             miss.append(abs(Fi / Ff[i] - 1.0))
         if miss:
             print(f"interpolation check on the fine run (leave one out, twice the gap) over "
