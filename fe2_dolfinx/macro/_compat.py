@@ -7,6 +7,7 @@ Everything version-dependent in the macro package goes through here, so a move t
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import ufl
@@ -14,6 +15,8 @@ from dolfinx import fem, mesh as dmesh
 from dolfinx.fem import petsc as fpetsc
 from dolfinx.io import XDMFFile
 from petsc4py import PETSc
+
+from ..errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -164,11 +167,132 @@ def quiet_jit_logging() -> None:
             h.addFilter(_DropRootInfo())
 
 
-def read_gmsh(path: str, comm, rank: int = 0, gdim: int = 2):
-    """Read a gmsh ``.msh`` (or mesh a ``.geo``) on ``rank`` and distribute it. Collective.
+#: gmsh element types this reader accepts: 3 = 4-node quadrangle (cells), 1 = 2-node line
+#: (boundary curves), 15 = 1-node point (physical points are ignored)
+_GMSH_QUAD, _GMSH_LINE, _GMSH_POINT = 3, 1, 15
+#: the first bytes of a file gmsh reads as mesh data (MSH 2 and 4). gmsh's ``merge`` chooses
+#: the reader from these bytes, not from the name: a ``.msh`` file that does not start so is
+#: run through the ``.geo`` script interpreter (shell commands included, ``SystemCall``)
+MSH_HEADER = b"$MeshFormat"
+
+
+def _merge_msh_as_data(gmsh, path: Path) -> None:
+    """Merge an MSH file into the current gmsh model as data only (rank-local).
+
+    gmsh's ``merge`` also reads a sibling ``<file>.opt`` (an options *script*, which may run
+    shell commands) and sends any file whose first line is not an MSH header to the script
+    interpreter. So the bytes are checked for the MSH header and merged from a private copy in
+    a fresh temporary folder (no sibling there), which is removed afterwards.
+    """
+    import shutil
+    import tempfile
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"scene.mesh.file: cannot read {str(path)!r} ({exc.strerror or exc})") from None
+    if not data.startswith(MSH_HEADER):
+        head = data[:40].decode("utf-8", "replace").splitlines()[:1]
+        raise InputError(f"scene.mesh.file: {str(path)!r} is not a gmsh MSH file: expected it to "
+                         f"begin with {MSH_HEADER.decode()!r}, got {head[0] if head else ''!r} "
+                         f"(a gmsh script must be named .geo and needs --allow-geo)")
+    tmp = tempfile.mkdtemp(prefix="fe2-msh-")
+    try:
+        copy = Path(tmp) / "mesh.msh"
+        copy.write_bytes(data)
+        try:
+            gmsh.merge(str(copy))
+        except Exception as exc:                # noqa: BLE001 -- gmsh raises plain Exception
+            raise InputError(f"scene.mesh.file: {str(path)!r}: gmsh could not read it "
+                             f"({exc})") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _check_gmsh_model(gmsh, gmshio, path: Path) -> dict:
+    """Check that ``model_to_mesh`` can build a 2-D quadrilateral mesh from the current model
+    without failing on this rank alone; returns the physical names ``{name: (dim, tag)}``.
+
+    ``model_to_mesh`` extracts the cells on the reading rank and only then broadcasts: a model
+    it cannot convert (no physical surface, mixed cell types, a broken node numbering) raises
+    there while the other ranks wait in the broadcast. Everything it relies on is checked
+    here first, on the reading rank, inside :func:`~fe2_dolfinx.macro.collective.together`.
+    Also refused: cells in two physical surfaces (counted twice), degenerate cells, a
+    non-planar mesh, physical curves that are not cell edges.
+    """
+    where = f"scene.mesh.file {str(path)!r}"
+    try:
+        x = gmshio.extract_geometry(gmsh.model)
+        topo = gmshio.extract_topology_and_markers(gmsh.model)
+    except Exception as exc:                   # noqa: BLE001 -- assertions, gmsh errors
+        raise InputError(f"{where}: not a mesh dolfinx can read ({type(exc).__name__}: "
+                         f"{str(exc) or 'inconsistent node or element numbering'})") from None
+    groups = gmsh.model.getPhysicalGroups()
+    if not any(d == 2 for d, _ in groups):
+        raise InputError(f"{where}: no physical surface; expected the cells in at least one "
+                         f"'Physical Surface' (dolfinx reads only the elements of physical "
+                         f"groups), got physical groups {sorted(groups)}")
+    kinds = {}
+    for etype in topo:
+        name, dim = gmsh.model.mesh.getElementProperties(etype)[:2]
+        kinds[int(etype)] = (str(name), int(dim))
+    other = {k: v for k, v in kinds.items() if k not in (_GMSH_QUAD, _GMSH_LINE, _GMSH_POINT)}
+    if other or _GMSH_QUAD not in kinds:
+        raise InputError(f"{where}: expected first-order quadrilaterals ('Quadrangle 4') in the "
+                         f"physical surfaces and 2-node lines in the physical curves (recombine "
+                         f"in gmsh: Mesh.RecombineAll = 1), got "
+                         f"{sorted(v[0] for v in kinds.values())}")
+    cells = np.asarray(topo[_GMSH_QUAD]["topology"], dtype=np.int64)
+    n_x = len(x)
+    if cells.size == 0 or cells.min() < 0 or cells.max() >= n_x:
+        raise InputError(f"{where}: the cells refer to nodes that do not exist ({n_x} nodes)")
+    if len(np.unique(np.sort(cells, axis=1), axis=0)) != len(cells):
+        raise InputError(f"{where}: some cells belong to more than one physical surface; "
+                         f"expected each cell in exactly one (it would be counted twice)")
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    scale = float(np.max(hi[:2] - lo[:2]))
+    if not (np.all(np.isfinite(x)) and scale > 0):
+        raise InputError(f"{where}: expected finite node coordinates spanning an area")
+    if np.max(np.abs(x[:, 2])) > 1e-12 * scale:
+        raise InputError(f"{where}: expected a planar mesh in z = 0, got z up to "
+                         f"{float(np.max(np.abs(x[:, 2]))):.3g}")
+    p = x[cells][:, :, :2]                               # (n, 4, 2), gmsh order is cyclic
+    area = 0.5 * np.abs(np.sum(p[:, :, 0] * np.roll(p[:, :, 1], -1, axis=1)
+                               - np.roll(p[:, :, 0], -1, axis=1) * p[:, :, 1], axis=1))
+    # degenerate cells: area below 1e-10 of the squared size (round-off is ~1e-16 of it)
+    if np.any(area <= 1e-10 * scale ** 2):
+        k = int(np.argmin(area))
+        raise InputError(f"{where}: cell {k} is degenerate (area {float(area[k]):.3g})")
+    if _GMSH_LINE in topo:
+        lines = np.sort(np.asarray(topo[_GMSH_LINE]["topology"], dtype=np.int64), axis=1)
+        edges = np.sort(np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2),
+                        axis=1)
+        key = lambda a: a[:, 0] * n_x + a[:, 1]          # noqa: E731
+        missing = ~np.isin(key(lines), key(edges))
+        if lines.size and (lines.min() < 0 or lines.max() >= n_x or np.any(missing)):
+            raise InputError(f"{where}: {int(np.count_nonzero(missing))} lines of the physical "
+                             f"curves are not edges of the cells")
+    names = {}
+    for dim, tag in groups:
+        nm = gmsh.model.getPhysicalName(dim, tag)
+        if nm:
+            names[nm] = (int(dim), int(tag))
+    return names
+
+
+def read_gmsh(path: str, comm, rank: int = 0, gdim: int = 2, *, allow_script: bool = False):
+    """Read a gmsh ``.msh`` file as data (or mesh a trusted ``.geo`` script) on ``rank`` and
+    distribute it. Collective.
 
     Debian's ``gmshio.read_from_msh`` is broken (notes §6), so this merges the file into a gmsh
-    model and calls ``model_to_mesh``. A ``.geo`` file is meshed in 2-D first.
+    model and calls ``model_to_mesh``. A ``.msh`` is read as data only (see
+    :func:`_merge_msh_as_data`: gmsh itself would run a file with a wrong header, or a sibling
+    ``.opt`` file, as a script). A ``.geo`` file is a gmsh *script* (it can run shell commands):
+    it is meshed in 2-D only with ``allow_script=True`` (``fe2 run --allow-geo``, or a packaged
+    mesh; ``docs/security.md``). The user's gmsh configuration files are not read.
+
+    Every failure of the reading rank (unreadable or malformed file, no physical surface,
+    cells other than first-order quadrilaterals, ...) is raised on every rank as the same
+    :class:`~fe2_dolfinx.errors.InputError` (no rank is left waiting in a broadcast).
 
     Returns:
         (mesh, cell_tags, facet_tags, names) where ``names`` maps physical-group names to
@@ -177,21 +301,33 @@ def read_gmsh(path: str, comm, rank: int = 0, gdim: int = 2):
     import gmsh
     from dolfinx.io import gmshio          # explicit import needed in 0.5.2
 
-    gmsh.initialize()      # gmsh 4.8 has no isInitialized(); finalize() below pairs with it
+    from .collective import together
+    path = Path(path)
+    if path.suffix not in (".msh", ".geo"):
+        raise InputError(f"scene.mesh.file: expected a gmsh .msh file (or a .geo script), got "
+                         f"{str(path)!r}")
+    if path.suffix == ".geo" and not allow_script:
+        raise InputError(f"scene.mesh.file: {str(path)!r} is a gmsh script, which can run any "
+                         f"command; expected a .msh file, or --allow-geo to run the script")
+    # gmsh 4.8 has no isInitialized(); finalize() below pairs with it. No ~/.gmshrc: a run
+    # must not depend on (or run) the user's gmsh start-up scripts.
+    gmsh.initialize(readConfigFiles=False)
     gmsh.option.setNumber("General.Terminal", 0)
     names = {}
     try:
-        if comm.rank == rank:
-            gmsh.model.add("fe2_mesh")
-            if str(path).endswith(".geo"):
-                gmsh.open(str(path))
-                gmsh.model.mesh.generate(2)
-            else:
-                gmsh.merge(str(path))
-            for dim, tag in gmsh.model.getPhysicalGroups():
-                nm = gmsh.model.getPhysicalName(dim, tag)
-                if nm:
-                    names[nm] = (int(dim), int(tag))
+        with together(comm, f"reading the mesh {str(path)!r}"):
+            if comm.rank == rank:
+                gmsh.model.add("fe2_mesh")
+                if path.suffix == ".geo":
+                    try:
+                        gmsh.open(str(path))
+                        gmsh.model.mesh.generate(2)
+                    except Exception as exc:        # noqa: BLE001 -- gmsh raises Exception
+                        raise InputError(f"scene.mesh.file: {str(path)!r}: gmsh could not mesh "
+                                         f"it ({exc})") from None
+                else:
+                    _merge_msh_as_data(gmsh, path)
+                names = _check_gmsh_model(gmsh, gmshio, path)
         names = comm.bcast(names, root=rank)
         msh, ct, ft = gmshio.model_to_mesh(gmsh.model, comm, rank, gdim=gdim)
     finally:
