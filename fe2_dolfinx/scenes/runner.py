@@ -5,6 +5,7 @@ Imports dolfinx (through :mod:`fe2_dolfinx.macro`); the schema module does not.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from .schema import Scene
 
 log = logging.getLogger(__name__)
 
-__all__ = ["build_scene", "run_scene", "SceneRun"]
+__all__ = ["build_scene", "run_scene", "SceneRun", "check_output_dir"]
 
 
 @dataclass
@@ -34,7 +35,8 @@ def _mesh(scene: Scene, comm):
     m = scene.tables["mesh"]
     if m["type"] == "rectangle":
         return rectangle(comm, m["size"], m["divisions"], m["origin"]), None, None, {}
-    msh, ct, ft, names = _compat.read_gmsh(str(scene.mesh_file()), comm)
+    f = scene.mesh_file()             # SceneError for a .geo script without allow_geo
+    msh, ct, ft, names = _compat.read_gmsh(str(f), comm, allow_script=f.suffix == ".geo")
     _compat.fix_coordinate_element(msh)
     if msh.topology.cell_name() != "quadrilateral":
         raise SceneError(f"scene.mesh.file: expected a quadrilateral mesh, got "
@@ -78,8 +80,10 @@ def build_scene(scene: Scene, comm):
     from ..macro.quadrature import QuadratureRule
     from ..macro.solver import LoadPath
 
+    from ..macro.petsc_options import check_petsc_options
     if not scene.models:
         raise SceneError("scene: models were not created (parse with create_models=True)")
+    check_petsc_options(scene.snes_options(), parallel=comm.size > 1)    # same verdict everywhere
     msh, ct, ft, names = _mesh(scene, comm)
     phys = scene.tables["physics"]
     rule = QuadratureRule(msh, phys["quadrature_degree"])
@@ -111,6 +115,28 @@ def build_scene(scene: Scene, comm):
                   snes_options=scene.snes_options(), load_path=LoadPath(**ld),
                   prefix=scene.tables["solver"]["prefix"], warm_start=phys["warm_start"])
     return S
+
+
+def check_output_dir(outdir) -> Path:
+    """InputError unless ``outdir`` is a folder or can be made: nothing in its path is a file,
+    and the nearest existing folder is writable. Not collective (creates nothing)."""
+    from ..errors import InputError
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise InputError(f"output folder {str(outdir)!r}: exists and is not a folder; expected a "
+                         f"folder (give another --out)")
+    parent = outdir
+    while not parent.exists():
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"output folder {str(outdir)!r} cannot be made: {str(parent)!r} is a "
+                         f"file, not a folder")
+    if parent.is_dir() and not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"output folder {str(outdir)!r} cannot be made: no permission to write "
+                         f"in {str(parent)!r}")
+    return outdir
 
 
 def _scene_record(scene: Scene) -> dict:
@@ -146,17 +172,25 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
     from ..errors import InputError
     from ..macro.checkpoint import Checkpointer, checkpoint_path, load_checkpoint, read_meta
     from ..macro.io import RunWriter
+    from ..macro.collective import together
     out = scene.tables["output"]
     outdir = Path(outdir or scene.output_dir())
     record = _scene_record(scene)
     meta = None
-    if resume is not None:
-        ck = checkpoint_path(resume)
-        if ck.parent.resolve() == outdir.resolve():
-            raise InputError(f"resume: the output folder {str(outdir)!r} is the folder of the "
-                             f"checkpoint; give the resumed run a new folder (nothing written "
-                             f"there is overwritten)")
-        read_meta(ck)                      # clear error before anything is built
+    target = scene.tables["load"]["target"]
+    with together(comm, "checking the output folder and the checkpoint"):
+        check_output_dir(outdir)
+        if resume is not None:
+            ck = checkpoint_path(resume)
+            if ck.parent.resolve() == outdir.resolve():
+                raise InputError(f"resume: the output folder {str(outdir)!r} is the folder of "
+                                 f"the checkpoint; give the resumed run a new folder (nothing "
+                                 f"written there is overwritten)")
+            lam = read_meta(ck)["lam"]     # clear error before anything is built
+            if lam > target + 1e-12:
+                raise InputError(f"resume: the checkpoint {str(ck)!r} is at lam {lam:.6g}, past "
+                                 f"this scene's load.target {target:.6g}; expected a target >= "
+                                 f"{lam:.6g}")
     S = build_scene(scene, comm)
     if resume is not None:
         meta = load_checkpoint(S, ck, record)

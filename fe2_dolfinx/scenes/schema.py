@@ -9,18 +9,27 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import SceneError
 
-__all__ = ["Scene", "load_scene", "parse_scene", "apply_override", "SCHEMA", "MESH_DIR"]
+__all__ = ["Scene", "load_scene", "parse_scene", "apply_override", "SCHEMA", "MESH_DIR",
+           "PETSC_OPTIONS", "petsc_option_checker", "LIMITS"]
 
 #: packaged meshes live beside the package, in the repository's meshes/ folder
 MESH_DIR = Path(__file__).resolve().parents[2] / "meshes"
 
 _SIDES = ("left", "right", "bottom", "top")
+
+#: sane bounds of a scene's sizes (a value outside is refused, naming the key). Lengths: any
+#: unit, but a mesh side beyond these loses the coordinates' precision or overflows the
+#: geometric tolerances (1e-8 of the domain size); divisions: a quad count far beyond any FE²
+#: run (each cell holds 4-16 RVEs), which the mesh generator would try to allocate
+#: (2**63 - 1 divisions crashed it)
+LIMITS = {"length": (1e-6, 1e6), "divisions": 4096, "cells": 1_000_000, "scene_bytes": 1 << 20}
 
 
 # ---------------------------------------------------------------------- value checkers
@@ -37,12 +46,38 @@ def _pos(where, v):
     return _num(where, v, 0.0, lo_open=True)
 
 
-def _int(where, v, lo=None):
+def _length(where, v):
+    """A positive length (mesh size) within :data:`LIMITS`."""
+    lo, hi = LIMITS["length"]
+    v = _num(where, v, 0.0, hi, lo_open=True)
+    if v < lo:
+        raise SceneError(f"{where}: expected a length >= {lo:g} (smaller sizes lose the "
+                         f"coordinates' precision; change the unit), got {v!r}")
+    return v
+
+
+def _coord(where, v):
+    """A coordinate or a displacement: |v| within the largest length of :data:`LIMITS`."""
+    hi = LIMITS["length"][1]
+    return _num(where, v, -hi, hi)
+
+
+def _int(where, v, lo=None, hi=None):
     if isinstance(v, bool) or not isinstance(v, int):
         raise SceneError(f"{where}: expected an integer, got {v!r}")
     if lo is not None and v < lo:
         raise SceneError(f"{where}: expected an integer >= {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise SceneError(f"{where}: expected an integer <= {hi}, got {v!r}")
     return int(v)
+
+
+def _ints(lo, hi=None):
+    return lambda w, v: _int(w, v, lo, hi)
+
+
+def _nums(lo=-math.inf, hi=math.inf, lo_open=False):
+    return lambda w, v: _num(w, v, lo, hi, lo_open)
 
 
 def _bool(where, v):
@@ -89,15 +124,123 @@ def _choice(*choices):
     return lambda w, v: _str(w, v, choices)
 
 
-def _petsc_value(where, v):
-    if isinstance(v, (bool, int, float, str)):
-        return v
-    raise SceneError(f"{where}: expected a number, string or boolean, got {v!r}")
+# ---------------------------------------------------------------------- PETSc options
+#: a PETSc type name: lower-case letters, digits and "_" (checked against PETSc's registered
+#: types by :func:`fe2_dolfinx.macro.petsc_options.check_petsc_options`)
+_PETSC_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+#: the options prefix: letters and digits, ending with "_" (never empty: without a prefix the
+#: options would go into PETSc's global options database, for every solver object)
+_PREFIX = re.compile(r"[A-Za-z][A-Za-z0-9]{0,31}_")
+
+
+def _petsc_name(where, v):
+    v = _str(where, v)
+    if not _PETSC_NAME.fullmatch(v):
+        raise SceneError(f"{where}: expected a PETSc type name (lower-case letters, digits and "
+                         f"_), got {v!r}")
+    return v
+
+
+def _monitor(where, v):
+    if v == "":                   # PETSc's spelling of "on, default viewer"
+        return True
+    if not isinstance(v, bool):
+        raise SceneError(f"{where}: expected true or false (or \"\"; a monitor or view prints to the "
+                         f"standard output; a viewer argument such as \"ascii:FILE\" is refused: "
+                         f"a scene writes no file through PETSc), got {v!r}")
+    return v
+
+
+def _prefix(where, v):
+    v = _str(where, v)
+    if not _PREFIX.fullmatch(v):
+        raise SceneError(f"{where}: expected a non-empty options prefix of letters and digits "
+                         f"ending with \"_\" (e.g. \"fe2_\"; an empty prefix would put the options "
+                         f"into PETSc's global database), got {v!r}")
+    return v
+
+
+_TOL = _nums(0.0, 1.0)            # relative tolerances
+_ABS = _nums(0.0, 1e300)          # absolute tolerances: finite, >= 0
+_INT32 = 2 ** 31 - 1              # PETSc's integers
+
+#: the PETSc options a scene may set (under its prefix), each with its value check; any other
+#: key is refused (no output viewer, options file, debugger, log or Python type can be named).
+#: Types are names checked against PETSc before a run and by ``fe2 run --check``; monitors and
+#: views take true/false and print to the standard output. MUMPS: only the controls that
+#: change the factorisation (not ICNTL 1-3, the output streams, nor 22, out-of-core files).
+PETSC_OPTIONS = {
+    # types
+    "snes_type": _petsc_name, "ksp_type": _petsc_name, "pc_type": _petsc_name,
+    "pc_factor_mat_solver_type": _petsc_name, "pc_factor_mat_ordering_type": _petsc_name,
+    "snes_linesearch_type": _choice("bt", "basic", "l2", "cp", "nleqerr"),
+    "pc_factor_shift_type": _choice("none", "nonzero", "positive_definite", "inblocks"),
+    "ksp_norm_type": _choice("none", "preconditioned", "unpreconditioned", "natural"),
+    # tolerances and counts
+    "snes_rtol": _TOL, "snes_atol": _ABS, "snes_stol": _TOL,
+    "snes_divergence_tolerance": _nums(-1.0, 1e300),
+    "snes_max_it": _ints(1, 10_000), "snes_max_funcs": _ints(1, _INT32),
+    "snes_max_fail": _ints(0, 10_000), "snes_max_linear_solve_fail": _ints(0, 10_000),
+    "snes_lag_jacobian": _ints(-2, 10_000), "snes_lag_preconditioner": _ints(-2, 10_000),
+    "snes_linesearch_max_it": _ints(1, 1000), "snes_linesearch_order": _ints(1, 3),
+    "snes_linesearch_damping": _nums(0.0, 1e3, lo_open=True),
+    "snes_linesearch_minlambda": _TOL, "snes_linesearch_maxstep": _nums(0.0, 1e300, lo_open=True),
+    "snes_linesearch_rtol": _TOL, "snes_linesearch_atol": _ABS, "snes_linesearch_ltol": _TOL,
+    "ksp_rtol": _TOL, "ksp_atol": _ABS, "ksp_divtol": _nums(0.0, 1e300, lo_open=True),
+    "ksp_max_it": _ints(1, _INT32), "ksp_gmres_restart": _ints(1, 10_000),
+    "ksp_error_if_not_converged": _bool,
+    "pc_factor_shift_amount": _ABS, "pc_factor_levels": _ints(0, 100),
+    "pc_factor_fill": _nums(0.0, 1e6, lo_open=True),
+    # monitors and views (to the standard output)
+    **{k: _monitor for k in ("snes_monitor", "snes_converged_reason", "snes_linesearch_monitor",
+                             "snes_view", "ksp_monitor", "ksp_monitor_true_residual",
+                             "ksp_converged_reason", "ksp_view")},
+}
+#: MUMPS controls allowed as ``mat_mumps_icntl_N`` / ``mat_mumps_cntl_N``
+_MUMPS_ICNTL = {4, 6, 7, 8, 10, 11, 12, 13, 14, 23, 24, 25, 28, 29, 35, 36, 38}
+_MUMPS_CNTL = set(range(1, 8))
+_MUMPS_KEY = re.compile(r"mat_mumps_(icntl|cntl)_(\d{1,2})")
+
+
+def petsc_option_checker(key: str):
+    """The value check of an allowed PETSc option ``key`` (without prefix), or None."""
+    if key in PETSC_OPTIONS:
+        return PETSC_OPTIONS[key]
+    m = _MUMPS_KEY.fullmatch(key)
+    if m and m.group(1) == "icntl" and int(m.group(2)) in _MUMPS_ICNTL:
+        return _ints(-_INT32 - 1, _INT32)
+    if m and m.group(1) == "cntl" and int(m.group(2)) in _MUMPS_CNTL:
+        return _nums(-1e300, 1e300)
+    return None
 
 
 def _petsc_table(where, v):
     t = _table(where, v)
-    return {k: _petsc_value(f"{where}.{k}", x) for k, x in t.items()}
+    out = {}
+    for k, x in t.items():
+        check = petsc_option_checker(k) if isinstance(k, str) else None
+        if check is None:
+            raise SceneError(f"{where}.{k}: not an allowed PETSc option; expected one of "
+                             f"{sorted(PETSC_OPTIONS)} or mat_mumps_icntl_N (N in "
+                             f"{sorted(_MUMPS_ICNTL)}) / mat_mumps_cntl_N (N in 1-7), without "
+                             f"the prefix or '-' (docs/security.md)")
+        out[k] = check(f"{where}.{k}", x)
+    return out
+
+
+def _mesh_file(where, v):
+    v = _str(where, v)
+    if not v or Path(v).suffix not in (".msh", ".geo"):
+        raise SceneError(f"{where}: expected a gmsh .msh file (or a .geo script, run only with "
+                         f"--allow-geo), got {v!r}")
+    return v
+
+
+def _out_dir(where, v):
+    v = _str(where, v)
+    if not v.strip() or "\0" in v:
+        raise SceneError(f"{where}: expected a folder name, got {v!r}")
+    return v
 
 
 # ---------------------------------------------------------------------- schema
@@ -108,10 +251,10 @@ SCHEMA = {
     "scene": {"name": (_str, "scene"), "description": (_str, "")},
     "mesh": {
         "type": (_choice("rectangle", "gmsh"), "rectangle"),
-        "size": (lambda w, v: _pair(w, v, _pos), [1.0, 1.0]),
-        "divisions": (lambda w, v: _pair(w, v, lambda w2, x: _int(w2, x, 1)), [4, 4]),
-        "origin": (lambda w, v: _pair(w, v, _num), [0.0, 0.0]),
-        "file": (_str, None),
+        "size": (lambda w, v: _pair(w, v, _length), [1.0, 1.0]),
+        "divisions": (lambda w, v: _pair(w, v, _ints(1, LIMITS["divisions"])), [4, 4]),
+        "origin": (lambda w, v: _pair(w, v, _coord), [0.0, 0.0]),
+        "file": (_mesh_file, None),
     },
     "load": {
         "target": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 1.0),
@@ -119,9 +262,9 @@ SCHEMA = {
         "min_step": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 1e-4),
         "max_step": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 1.0),
         "growth": (lambda w, v: _num(w, v, 1.0, 10.0), 1.5),
-        "grow_below": (lambda w, v: _int(w, v, 0), 4),
+        "grow_below": (_ints(0, 10_000), 4),
         "cutback": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 0.5),
-        "max_cutbacks": (lambda w, v: _int(w, v, 0), 8),
+        "max_cutbacks": (_ints(0, 10_000), 8),
         "hold_after_cutback": (_bool, True),
         "predictor": (_choice("tangent", "extrapolate", "previous"), "extrapolate"),
         "stops": (_stops, []),
@@ -129,37 +272,37 @@ SCHEMA = {
     "physics": {
         "use_Q": (_bool, False),
         "higher_order": (_bool, False),
-        "quadrature_degree": (lambda w, v: _int(w, v, 1), 2),
+        "quadrature_degree": (_ints(1, 100), 2),
         "warm_start": (_choice("latest", "committed"), "latest"),
     },
     "solver": {
-        "prefix": (_str, "fe2_"),
-        "snes_type": (_str, "newtonls"),
-        "snes_linesearch_type": (_choice("bt", "basic", "l2", "cp", "nleqerr"), "bt"),
-        "snes_linesearch_max_it": (lambda w, v: _int(w, v, 1), 4),
-        "snes_rtol": (lambda w, v: _num(w, v, 0.0, 1.0), 1e-9),
-        "snes_atol": (lambda w, v: _num(w, v, 0.0), 1e-10),
-        "snes_stol": (lambda w, v: _num(w, v, 0.0, 1.0), 0.0),
-        "snes_max_it": (lambda w, v: _int(w, v, 1), 20),
-        "stall_rtol": (lambda w, v: _num(w, v, 0.0, 1.0), 1e-5),
-        "stall_its": (lambda w, v: _int(w, v, 1), 5),
-        "ksp_type": (_str, "preonly"),
-        "pc_type": (_str, "lu"),
-        "pc_factor_mat_solver_type": (_str, "mumps"),
+        "prefix": (_prefix, "fe2_"),
+        "snes_type": (PETSC_OPTIONS["snes_type"], "newtonls"),
+        "snes_linesearch_type": (PETSC_OPTIONS["snes_linesearch_type"], "bt"),
+        "snes_linesearch_max_it": (PETSC_OPTIONS["snes_linesearch_max_it"], 4),
+        "snes_rtol": (PETSC_OPTIONS["snes_rtol"], 1e-9),
+        "snes_atol": (PETSC_OPTIONS["snes_atol"], 1e-10),
+        "snes_stol": (PETSC_OPTIONS["snes_stol"], 0.0),
+        "snes_max_it": (PETSC_OPTIONS["snes_max_it"], 20),
+        "stall_rtol": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=False), 1e-5),
+        "stall_its": (_ints(1, 10_000), 5),
+        "ksp_type": (PETSC_OPTIONS["ksp_type"], "preonly"),
+        "pc_type": (PETSC_OPTIONS["pc_type"], "lu"),
+        "pc_factor_mat_solver_type": (PETSC_OPTIONS["pc_factor_mat_solver_type"], "mumps"),
         "petsc_options": (_petsc_table, {}),
     },
     "output": {
-        "dir": (_str, None),
+        "dir": (_out_dir, None),
         "xdmf": (_bool, True),
         "extras": (_bool, False),
-        "every": (lambda w, v: _int(w, v, 1), 1),
-        "checkpoint": (lambda w, v: _int(w, v, 0), 1),
+        "every": (_ints(1, 1_000_000), 1),
+        "checkpoint": (_ints(0, 1_000_000), 1),
     },
 }
 
 REGION_KEYS = {"name": (_str, _REQ), "model": (_str, _REQ), "params": (_table, {}),
                "select": (_choice("all", "rest"), None),
-               "box": (lambda w, v: _pair(w, v, lambda w2, x: _pair(w2, x, _num)), None),
+               "box": (lambda w, v: _pair(w, v, lambda w2, x: _pair(w2, x, _coord)), None),
                "physical": (_str, None)}
 
 BC_KEYS = {"boundary": (_str, _REQ), "type": (_choice("clamped", "displacement"), _REQ),
@@ -187,7 +330,7 @@ def _check_table(where: str, raw, keys: dict) -> dict:
 def _disp_component(where, v):
     if v == "free":
         return None
-    return _num(where, v)
+    return _coord(where, v)
 
 
 # ---------------------------------------------------------------------- the record
@@ -203,6 +346,9 @@ class Scene:
         regions: validated ``[[regions]]`` entries.
         bcs: validated ``[[bcs]]`` entries; ``displacement`` as [ux|None, uy|None].
         models: the micro models, one per region (when created).
+        allow_geo: run a gmsh ``.geo`` script named by ``mesh.file`` that is not one of the
+            packaged meshes (``fe2 run --allow-geo``); a script can run any command
+            (``docs/security.md``).
     """
 
     raw: dict
@@ -211,6 +357,7 @@ class Scene:
     regions: list
     bcs: list
     models: list = field(default_factory=list)
+    allow_geo: bool = False
 
     @property
     def name(self) -> str:
@@ -221,19 +368,49 @@ class Scene:
         return self.path.parent if self.path is not None else Path.cwd()
 
     def mesh_file(self) -> Path:
-        """The gmsh file: as given, else relative to the scene folder, else in meshes/."""
+        """The gmsh file: as given, else relative to the scene folder, else in meshes/.
+
+        Raises:
+            SceneError: no such file, or a ``.geo`` script outside the packaged meshes while
+                :attr:`allow_geo` is off.
+        """
         f = Path(self.tables["mesh"]["file"])
         for cand in (f, self.base_dir / f, MESH_DIR / f, MESH_DIR / f.name):
             if cand.is_file():
-                return cand
-        raise SceneError(f"scene.mesh.file: no such file {str(f)!r} (looked beside the scene "
-                         f"and in {MESH_DIR})")
+                break
+        else:
+            raise SceneError(f"scene.mesh.file: no such file {str(f)!r} (looked beside the "
+                             f"scene and in {MESH_DIR})")
+        if cand.suffix == ".geo" and not self.allow_geo and not self.packaged_mesh(cand):
+            raise SceneError(f"scene.mesh.file: {str(cand)!r} is a gmsh script, which can run "
+                             f"any command as you; refused without --allow-geo (only the "
+                             f"packaged meshes' scripts run without it; a .msh file is read as "
+                             f"data; docs/security.md)")
+        return cand
+
+    @staticmethod
+    def packaged_mesh(path: Path) -> bool:
+        """True if ``path`` (links resolved) is a file of the packaged meshes folder."""
+        try:
+            return Path(path).resolve().parent == MESH_DIR.resolve()
+        except OSError:
+            return False
 
     def snes_options(self) -> dict:
+        """The PETSc options (without prefix) and the stall rule, as MacroSolver takes them.
+
+        Monitors and views (``snes_monitor = true``) become options without a value (PETSc's
+        default viewer, the standard output); ``false`` ones are left out.
+        """
         s = dict(self.tables["solver"])
         s.pop("prefix")
         extra = s.pop("petsc_options")
         s.update(extra)
+        for k in [k for k, check in PETSC_OPTIONS.items() if check is _monitor and k in s]:
+            if s[k]:
+                s[k] = None
+            else:
+                del s[k]
         return s
 
     def output_dir(self) -> Path:
@@ -258,6 +435,10 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
     if mesh["type"] == "rectangle" and mesh["file"]:
         raise SceneError("scene.mesh.file: not used by type = \"rectangle\"; remove it or set "
                          "type = \"gmsh\"")
+    nx, ny = mesh["divisions"]
+    if nx * ny > LIMITS["cells"]:
+        raise SceneError(f"scene.mesh.divisions: expected at most {LIMITS['cells']} cells "
+                         f"(nx * ny), got {nx} x {ny} = {nx * ny}")
     ld = tables["load"]
     if not ld["min_step"] <= ld["initial_step"] <= ld["max_step"]:
         raise SceneError(f"scene.load: expected min_step <= initial_step <= max_step, got "
@@ -343,48 +524,70 @@ def _create(scene: Scene, i: int, reg: dict):
         raise SceneError(f"scene.regions[{i}] (model {reg['model']!r}): {exc}") from exc
 
 
+#: one part of a ``--set`` key: a name, optionally with an index into an array of tables
+_KEY_PART = re.compile(r"([A-Za-z0-9_-]+)(?:\[(\d+)\])?")
+
+
 def apply_override(raw: dict, assignment: str) -> None:
     """Apply ``table.key=VALUE`` (VALUE in TOML syntax; a bare word is a string) in place.
 
-    ``regions[0].params.K=0.01`` indexes arrays of tables.
+    ``regions[0].params.K=0.01`` indexes arrays of tables (a non-negative integer index).
+
+    Raises:
+        SceneError: no ``=``, a malformed key (``regions[a]``, ``regions[0]]``, an empty part),
+            an index past the end, or a path through a value that is not a table.
     """
     if "=" not in assignment:
         raise SceneError(f"--set {assignment!r}: expected KEY=VALUE")
     key, val = assignment.split("=", 1)
+    key = key.strip()
     try:
         value = tomllib.loads(f"v = {val}")["v"]
     except tomllib.TOMLDecodeError:
         value = val
+    parts = key.split(".")
+    parsed = []
+    for part in parts:
+        m = _KEY_PART.fullmatch(part)
+        if m is None:
+            raise SceneError(f"--set {key}: expected a key like table.key or regions[0].params.K "
+                             f"(names of letters, digits, _ and -, an optional [index] with a "
+                             f"non-negative integer), got the part {part!r}")
+        parsed.append((m.group(1), None if m.group(2) is None else int(m.group(2))))
     node = raw
-    parts = key.strip().split(".")
-    for j, part in enumerate(parts):
-        idx = None
-        if part.endswith("]") and "[" in part:
-            part, idx = part[:-1].split("[")
-            idx = int(idx)
-        last = j == len(parts) - 1
+    where = "scene"
+    for j, (part, idx) in enumerate(parsed):
+        last = j == len(parsed) - 1
+        if not isinstance(node, dict):
+            raise SceneError(f"--set {key}: {where} is not a table")
         if idx is not None:
             seq = node.get(part)
             if not isinstance(seq, list) or idx >= len(seq):
-                raise SceneError(f"--set {key}: scene.{part} has no entry [{idx}]")
+                n = len(seq) if isinstance(seq, list) else 0
+                raise SceneError(f"--set {key}: {where}.{part} has no entry [{idx}] (it has {n})")
             if last:
                 seq[idx] = value
             else:
                 node = seq[idx]
+            where = f"{where}.{part}[{idx}]"
         elif last:
             node[part] = value
         else:
             node = node.setdefault(part, {})
+            where = f"{where}.{part}"
             if not isinstance(node, dict):
-                raise SceneError(f"--set {key}: scene.{part} is not a table")
+                raise SceneError(f"--set {key}: {where} is not a table")
 
 
-def load_scene(path, overrides=(), *, create_models: bool = True) -> Scene:
+def load_scene(path, overrides=(), *, create_models: bool = True,
+               allow_geo: bool = False) -> Scene:
     """Read and validate a scene file (TOML), with ``--set`` style overrides.
 
     Args:
         path: the .toml file, or the name of a packaged scene (``case2_small``).
         overrides: ``KEY=VALUE`` strings applied before validation.
+        allow_geo: let ``mesh.file`` name a gmsh ``.geo`` script outside the packaged meshes
+            (see :class:`Scene`).
 
     Raises:
         SceneError: unreadable file, bad TOML, unknown key or bad value.
@@ -398,9 +601,22 @@ def load_scene(path, overrides=(), *, create_models: bool = True) -> Scene:
             raise SceneError(f"scene file {str(path)!r}: not found (nor a packaged scene "
                              f"{cand.name!r})")
     try:
-        raw = tomllib.loads(p.read_text())
+        size = p.stat().st_size
+        if size > LIMITS["scene_bytes"]:
+            raise SceneError(f"scene file {str(p)!r}: expected a TOML file of at most "
+                             f"{LIMITS['scene_bytes']} bytes, got {size} bytes")
+        text = p.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise SceneError(f"scene file {str(p)!r}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"scene file {str(p)!r}: expected a UTF-8 text (TOML) file, got bytes "
+                         f"that are not text (at byte {exc.start})") from None
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"scene file {str(p)!r}: invalid TOML: {exc}") from exc
+        raise SceneError(f"scene file {str(p)!r}: invalid TOML: {exc}") from None
     for a in overrides:
         apply_override(raw, a)
-    return parse_scene(raw, p.resolve(), create_models=create_models)
+    scene = parse_scene(raw, p.resolve(), create_models=create_models)
+    scene.allow_geo = bool(allow_geo)
+    return scene
