@@ -18,13 +18,27 @@ number of ranks (matching is to 1e-9 of the mesh size). The file is written to a
 name and renamed, so a kill during the write leaves the previous checkpoint intact. Size:
 about (micro state per point) × (Gauss points), e.g. 31 MB for scene 2 at full resolution.
 
-Collective: :class:`Checkpointer` (as an ``on_step`` hook) and :func:`load_checkpoint`.
+A checkpoint is data: it is read with ``allow_pickle=False`` (never unpickled), every member's
+CRC is checked before use, and its metadata are type- and range-checked (a damaged, truncated
+or hand-edited file gives an :class:`~fe2_dolfinx.errors.InputError`, not a zip error or a run
+that "completes" at once from ``lam = NaN``). It also stores :func:`mesh_signature`, a hash of
+the mesh (geometry and cells, independent of the rank count): a mesh file edited under the
+same name is refused at once, on every rank. Every verdict of :func:`load_checkpoint` is
+collective: a point of one rank's part without a counterpart makes every rank raise the same
+error (before, only the rank owning it raised and the others waited).
+
+Collective: :class:`Checkpointer` (as an ``on_step`` hook), :func:`mesh_signature` and
+:func:`load_checkpoint`.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
+import math
 import os
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +50,7 @@ from .collective import together
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Checkpointer", "load_checkpoint", "checkpoint_path", "read_meta",
+__all__ = ["Checkpointer", "load_checkpoint", "checkpoint_path", "read_meta", "mesh_signature",
            "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "METHOD_PARAMS"]
 
 #: region parameters that choose how an equilibrium is found, not which one the scene asks
@@ -49,6 +63,36 @@ CHECKPOINT_FORMAT = "fe2-checkpoint-1"
 CHECKPOINT_NAME = "checkpoint.npz"
 #: coordinate matching tolerance, relative to the mesh's bounding-box size
 MATCH_TOL = 1e-9
+
+
+def mesh_signature(msh) -> str:
+    """SHA-256 (hex) of the mesh: every cell as its vertices' coordinates. Collective.
+
+    Independent of the rank count and of the numbering: each owned cell's nodes are taken
+    with their coordinates (rounded to 1e-12 of the bounding box, far below the 1e-9 matching
+    tolerance and far above the bits that communication keeps exactly), sorted within the cell,
+    the cells sorted, on rank 0; the digest is broadcast.
+    """
+    from .build import bounding_box
+    comm = msh.comm
+    lo, hi = bounding_box(msh)
+    scale = float(np.max(hi - lo)) or 1.0
+    n_own = msh.topology.index_map(msh.topology.dim).size_local
+    X = msh.geometry.x[:, :2]
+    gdm = msh.geometry.dofmap.array.reshape(msh.geometry.dofmap.num_nodes, -1)[:n_own]
+    q = np.rint((X[gdm] - lo) / scale * 1e12).astype(np.int64)          # (n, nv, 2)
+    n, nv = gdm.shape
+    order = np.lexsort((q[:, :, 1].ravel(), q[:, :, 0].ravel(), np.repeat(np.arange(n), nv)))
+    rows = q.reshape(-1, 2)[order].reshape(n, 2 * nv)
+    parts = comm.gather(rows, root=0)
+    digest = None
+    if comm.rank == 0:
+        allrows = np.concatenate(parts, axis=0)
+        allrows = allrows[np.lexsort(allrows.T[::-1])]
+        h = hashlib.sha256(np.array(allrows.shape, dtype=np.int64).tobytes())
+        h.update(np.ascontiguousarray(allrows).tobytes())
+        digest = h.hexdigest()
+    return comm.bcast(digest, root=0)
 
 
 def _owned_dofs(u):
@@ -95,6 +139,7 @@ class Checkpointer:
         self.scene = scene or {}
         self.steps = steps
         self.every = max(1, int(every))
+        self.mesh_sha256 = mesh_signature(S.msh)
 
     def __call__(self, solver, rec) -> None:
         if rec.step % self.every == 0:
@@ -125,7 +170,8 @@ class Checkpointer:
                             lam_older=hist["lam_older"], dlam=hist["dlam"],
                             has_older=u_older is not None, total_cutbacks=solver.total_cutbacks,
                             mpi_size=comm.size, regions=[r.name for r in S.coupler.regions],
-                            steps=self.steps(), scene=self.scene)
+                            steps=self.steps(), scene=self.scene,
+                            mesh_sha256=self.mesh_sha256)
                 arrays["meta"] = np.array(json.dumps(meta, default=_jsonable))
                 tmp = self.path.with_name(self.path.name + ".tmp.npz")
                 np.savez(tmp, **arrays)
@@ -148,20 +194,84 @@ def checkpoint_path(path) -> Path:
 
 
 def read_meta(path) -> dict:
-    """The checkpoint's metadata (not collective; any rank may call it)."""
+    """The checkpoint's metadata, checked (not collective; any rank may call it).
+
+    Every member's CRC is checked first (a truncated or damaged file is refused here, not by a
+    zip error in the middle of a resume), nothing is unpickled, and the load-path values are
+    type- and range-checked.
+
+    Raises:
+        InputError: no such file, not a checkpoint, damaged, or values out of range.
+    """
     path = checkpoint_path(path)
+    if not path.is_file():
+        raise InputError(f"resume: no checkpoint at {str(path)!r} (expected a run folder "
+                         f"holding {CHECKPOINT_NAME}, or the file itself)")
     try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+        if bad is not None:
+            raise InputError(f"resume: {str(path)!r} is damaged (member {bad!r} fails its CRC "
+                             f"check); resume from an earlier copy or start again")
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-    except FileNotFoundError:
-        raise InputError(f"resume: no checkpoint at {str(path)!r} (expected a run folder "
-                         f"holding {CHECKPOINT_NAME}, or the file itself)") from None
-    except (OSError, ValueError, KeyError) as exc:
+    except InputError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+        with open(path, "rb") as f:
+            zip_start = f.read(4) == b"PK\x03\x04"
+        if not zip_start:
+            raise InputError(f"resume: {str(path)!r} is not a readable checkpoint (not an .npz "
+                             f"archive)") from None
+        raise InputError(f"resume: {str(path)!r} is not a complete checkpoint (truncated or "
+                         f"damaged: {exc}); resume from an earlier copy or start again") from None
+    except ValueError as exc:
+        if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
+            raise InputError(f"resume: {str(path)!r} holds pickled Python objects; a "
+                             f"checkpoint holds plain arrays and is never unpickled") from None
         raise InputError(f"resume: {str(path)!r} is not a readable checkpoint ({exc})") from None
-    if meta.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"resume: {str(path)!r} has format {meta.get('format')!r}, expected "
+    except (OSError, KeyError) as exc:
+        raise InputError(f"resume: {str(path)!r} is not a readable checkpoint ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+        fmt = meta.get("format") if isinstance(meta, dict) else None
+        raise InputError(f"resume: {str(path)!r} has format {fmt!r}, expected "
                          f"{CHECKPOINT_FORMAT!r}")
+    _check_meta(meta, path)
     return meta
+
+
+def _check_meta(meta: dict, path: Path) -> None:
+    """Type and range checks of the load-path metadata (a hand-edited or damaged value must not
+    end a resumed run at once with status "completed")."""
+    def bad(key, expected):
+        raise InputError(f"resume: {str(path)!r}: checkpoint value {key} = {meta.get(key)!r}; "
+                         f"expected {expected} (a damaged or hand-edited checkpoint)")
+
+    def num(key):
+        v = meta.get(key)
+        return (not isinstance(v, bool) and isinstance(v, (int, float))
+                and math.isfinite(v))
+
+    if not (num("lam") and 0.0 <= meta["lam"] <= 1.0):
+        bad("lam", "a load in [0, 1]")
+    if not (num("lam_older") and 0.0 <= meta["lam_older"] <= meta["lam"]):
+        bad("lam_older", f"a load in [0, lam = {meta['lam']}]")
+    if meta.get("dlam") is not None and not (num("dlam") and 0.0 < meta["dlam"] <= 1.0):
+        bad("dlam", "an increment in (0, 1] or null")
+    v = meta.get("total_cutbacks")
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        bad("total_cutbacks", "an integer >= 0")
+    if not isinstance(meta.get("has_older"), bool):
+        bad("has_older", "true or false")
+    if not (isinstance(meta.get("steps"), list) and all(isinstance(d, dict) for d in meta["steps"])):
+        bad("steps", "a list of step records")
+    if not (isinstance(meta.get("regions"), list) and all(isinstance(r, str) for r in meta["regions"])):
+        bad("regions", "a list of region names")
+    v = meta.get("mpi_size")
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        bad("mpi_size", "an integer >= 1")
+    if "mesh_sha256" in meta and not isinstance(meta["mesh_sha256"], str):
+        bad("mesh_sha256", "a hex digest")
 
 
 def _match(saved_x, x, scale, what):
@@ -195,7 +305,8 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
     from .build import bounding_box
     comm = S.msh.comm
     path = checkpoint_path(path)
-    meta = read_meta(path)      # every rank reads (small); errors are raised on every rank
+    with together(comm, f"reading the checkpoint {str(path)!r}"):
+        meta = read_meta(path)      # every rank reads (small); one verdict for all ranks
     if scene is not None:
         saved = meta.get("scene") or {}
         diff = _scene_difference({"input": saved.get("input", {})}, {"input": scene.get("input", {})})
@@ -217,33 +328,15 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
     if meta["regions"] != names:
         raise InputError(f"resume: checkpoint regions {meta['regions']} differ from this run's "
                          f"{names}")
+    sig = mesh_signature(S.msh)                 # the same digest on every rank
+    if "mesh_sha256" in meta and meta["mesh_sha256"] != sig:
+        raise InputError(f"resume: the checkpoint {str(path)!r} is of another mesh (its mesh "
+                         f"hash {meta['mesh_sha256'][:12]}..., this run's {sig[:12]}...): the "
+                         f"mesh file changed since it was written?")
     lo, hi = bounding_box(S.msh)
     scale = float(np.max(hi - lo))
-    with np.load(path, allow_pickle=False) as z:
-        V = S.u.function_space
-        Xall = V.tabulate_dof_coordinates()[:, :2]     # owned and ghost dofs
-        j = _match(z["dof_x"], Xall, scale, "displacement nodes")
-        S.u.x.array[:] = z["u"][j].reshape(-1)
-        u_older = z["u_older"][j].reshape(-1) if meta["has_older"] else None
-        coords = S.rule.coordinates()
-        for k, r in enumerate(S.coupler.regions):
-            jr = _match(z[f"r{k}.x"], coords[r.points], scale, f"Gauss points of region {r.name!r}")
-            pre = f"r{k}.s."
-            arr = {key[len(pre):]: z[key][jr] for key in z.files if key.startswith(pre)}
-            have = set(r.committed.arrays)
-            if set(arr) != have:
-                raise InputError(f"resume: region {r.name!r}: checkpoint state arrays "
-                                 f"{sorted(arr)} differ from the model's {sorted(have)}")
-            # per point, the first axis is the micromesh's size (nodes, pairs): another
-            # network shows there; later axes may grow with the drive (e.g. H columns)
-            for key, a in arr.items():
-                want = r.committed.arrays[key]
-                if a.ndim != want.ndim or a.shape[1:2] != want.shape[1:2]:
-                    raise InputError(f"resume: region {r.name!r}: state array {key!r} has shape "
-                                     f"{a.shape[1:]} per point, the model's {want.shape[1:]}")
-            st = ArrayState(len(r.points), arr)
-            r.committed = st
-            r.start = st
+    with together(comm, f"restoring the checkpoint {str(path)!r}"):
+        u_older = _restore(S, path, meta, scale)
     S.coupler.invalidate()
     S.solver.restore(lam=meta["lam"], u_older=u_older, lam_older=meta["lam_older"],
                      dlam=meta["dlam"], total_cutbacks=meta["total_cutbacks"],
@@ -252,6 +345,51 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
         log.info("resumed from %s: lam %.6g after %d steps (written on %d ranks)", path,
                  meta["lam"], len(meta["steps"]), meta["mpi_size"])
     return meta
+
+
+def _restore(S, path: Path, meta: dict, scale: float):
+    """Set u and the regions' states from the file (local; the caller makes the verdict
+    collective). Returns u_older (local array) or None."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            V = S.u.function_space
+            Xall = V.tabulate_dof_coordinates()[:, :2]     # owned and ghost dofs
+            j = _match(z["dof_x"], Xall, scale, "displacement nodes")
+            u = z["u"][j].reshape(-1)
+            if u.shape != S.u.x.array.shape or not np.all(np.isfinite(u)):
+                raise InputError(f"resume: {str(path)!r}: the displacement is not finite or has "
+                                 f"the wrong size (a damaged or hand-edited checkpoint)")
+            u_older = z["u_older"][j].reshape(-1) if meta["has_older"] else None
+            coords = S.rule.coordinates()
+            states = []
+            for k, r in enumerate(S.coupler.regions):
+                jr = _match(z[f"r{k}.x"], coords[r.points], scale,
+                            f"Gauss points of region {r.name!r}")
+                pre = f"r{k}.s."
+                arr = {key[len(pre):]: z[key][jr] for key in z.files if key.startswith(pre)}
+                have = set(r.committed.arrays)
+                if set(arr) != have:
+                    raise InputError(f"resume: region {r.name!r}: checkpoint state arrays "
+                                     f"{sorted(arr)} differ from the model's {sorted(have)}")
+                # per point, the first axis is the micromesh's size (nodes, pairs): another
+                # network shows there; later axes may grow with the drive (e.g. H columns)
+                for key, a in arr.items():
+                    want = r.committed.arrays[key]
+                    if a.ndim != want.ndim or a.shape[1:2] != want.shape[1:2]:
+                        raise InputError(f"resume: region {r.name!r}: state array {key!r} has "
+                                         f"shape {a.shape[1:]} per point, the model's "
+                                         f"{want.shape[1:]}")
+                states.append(ArrayState(len(r.points), arr))
+    except InputError:
+        raise
+    except Exception as exc:         # noqa: BLE001 -- inconsistent arrays of a damaged file
+        raise InputError(f"resume: {str(path)!r} is damaged or inconsistent "
+                         f"({type(exc).__name__}: {exc})") from None
+    S.u.x.array[:] = u
+    for r, st in zip(S.coupler.regions, states):
+        r.committed = st
+        r.start = st
+    return u_older
 
 
 def _method_changes(saved: dict, now: dict) -> list[str]:
