@@ -25,13 +25,14 @@ from pathlib import Path
 import numpy as np
 from dolfinx import fem
 
+from ..errors import InputError
 from . import _compat
 from .build import FE2Setup, bounding_box
 from .collective import together
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RunWriter", "provenance", "q_ratio"]
+__all__ = ["RunWriter", "provenance", "q_ratio", "stability_verdict"]
 
 
 def provenance() -> dict:
@@ -108,7 +109,11 @@ class RunWriter:
         self.rank0 = self.comm.rank == 0
         with together(self.comm, f"creating the output folder {str(self.outdir)!r}"):
             if self.rank0:
-                self.outdir.mkdir(parents=True, exist_ok=True)
+                try:
+                    self.outdir.mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise InputError(f"output folder {str(self.outdir)!r} cannot be made "
+                                     f"({exc.strerror or exc})") from None
         self.extras, self.every = bool(extras), max(1, int(every))
         self.t0 = time.perf_counter()
         self.record = {"scene": scene or {}, "provenance": provenance() if self.rank0 else {},
@@ -179,12 +184,29 @@ class RunWriter:
             self._write_fields(data, solver.lam)
         self.record["status"] = "failed"
         self.record["error"] = message
+        self.record["verdict"], summary = stability_verdict(self.record["steps"])
+        if summary:
+            self.record["unstable"] = summary
         self._write_json()
         self.close()
 
     def finish(self) -> None:
-        """Mark the run completed, write the record and close the files. Collective."""
+        """Mark the run completed, write the record and close the files. Collective.
+
+        ``run.json`` then holds the final ``verdict``: "stable" when no committed micro
+        equilibrium was unstable, else "unstable" with ``unstable`` = {steps, max_points,
+        first_step, last_step} (:func:`stability_verdict`; also logged as a warning).
+        """
         self.record["status"] = "completed"
+        verdict, summary = stability_verdict(self.record["steps"])
+        self.record["verdict"] = verdict
+        if summary:
+            self.record["unstable"] = summary
+            if self.rank0:
+                log.warning("run completed with UNSTABLE committed micro equilibria: %d of %d "
+                            "steps, up to %d points (steps %d-%d; run.json 'unstable'): the "
+                            "answer is not unique", summary["steps"], len(self.record["steps"]),
+                            summary["max_points"], summary["first_step"], summary["last_step"])
         self._write_json()
         self.close()
 
@@ -236,6 +258,20 @@ class RunWriter:
             arr[dofs] = cell
             f.x.scatter_forward()
             self._xf.write_function(f, t)
+
+
+def stability_verdict(steps) -> tuple[str, dict | None]:
+    """("stable", None) or ("unstable", summary) from step records (``micro_unstable``).
+
+    The summary: ``steps`` (steps with unstable committed points), ``max_points`` (the most in
+    one step), ``first_step``, ``last_step``.
+    """
+    bad = [(d.get("step"), int(d.get("micro_unstable") or 0)) for d in steps]
+    bad = [(s, n) for s, n in bad if n > 0]
+    if not bad:
+        return "stable", None
+    return "unstable", {"steps": len(bad), "max_points": max(n for _, n in bad),
+                        "first_step": bad[0][0], "last_step": bad[-1][0]}
 
 
 def _jsonable(o):

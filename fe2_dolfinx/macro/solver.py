@@ -10,6 +10,7 @@ failure hooks (which write the last converged state) and raises
 from __future__ import annotations
 
 import logging
+import re
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -178,6 +179,10 @@ class MacroSolver:
 
     def __init__(self, problem: MacroProblem, path: LoadPath = LoadPath(),
                  options: dict | None = None, prefix: str = "fe2_"):
+        if not (isinstance(prefix, str) and re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*_", prefix)):
+            # an empty prefix would put the options into PETSc's global database (every solver)
+            raise ValueError(f"MacroSolver.prefix: expected a non-empty options prefix of "
+                             f"letters, digits and _ ending with '_', got {prefix!r}")
         self.problem, self.path, self.prefix = problem, path, prefix
         comm = problem.comm
         self.comm = comm
@@ -258,6 +263,9 @@ class MacroSolver:
         except PETSc.Error as exc:          # e.g. a factorisation failure (collective in PETSc)
             log.debug("SNES raised %s", exc)
             reason = -999
+        if reason == -999 or reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+            self._after_linear_failure(-999 if reason == -999 else self.snes.getKSP()
+                                       .getConvergedReason())
         # the linear solves (and SNES's own vector work) = time in SNES outside the callbacks
         inside = sum(tm.since(snap).values())
         tm.t["solve"] += max(time.perf_counter() - t0 - inside, 0.0)
@@ -299,6 +307,30 @@ class MacroSolver:
                      self._trial_lam, it, fnorm, int(tot[0]), int(tot[1]),
                      time.perf_counter() - self._t_attempt)
 
+    def _after_linear_failure(self, ksp_reason: int) -> None:
+        """Make the linear solver usable again after a failed solve. Collective.
+
+        PETSc 3.18 with MUMPS: after a numeric factorisation fails (a singular tangent: KSP
+        reason DIVERGED_PC_FAILED), the next numeric factorisation of a matrix with the same
+        pattern is skipped and the solve raises "INFOG(1) = -3" (seen in the tangent predictor
+        after a cut-back). A reset makes the next factorisation start with a new analysis. A
+        solve that raised leaves the KSP's pre-solve counter set (after two: "Cannot embed
+        PCPreSolve() more than twice"), so a KSP that raised is replaced by a new one with the
+        same options. ``ksp_reason`` >= 0: nothing to do; -999: the solve raised.
+        """
+        if ksp_reason >= 0:
+            return
+        if ksp_reason != -999:
+            self.snes.getKSP().reset()
+            return
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(self.prefix)
+        ksp.setFromOptions()
+        self.snes.setKSP(ksp)
+        ksp.destroy()                       # the SNES holds its own reference
+        if self.comm.rank == 0:
+            log.debug("linear solver replaced after a PETSc error")
+
     def _tangent_predictor(self, lam: float, u_old: np.ndarray) -> None:
         """u = u_old + du with K(u_old) du = lifting of the grip increment. Collective.
 
@@ -321,20 +353,30 @@ class MacroSolver:
         with tm("communication"):
             b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         _compat.set_bc(b, prob.bcs, x_old, 1.0)                             # b_b = dg
+        ksp = self.snes.getKSP()
+        reason = 0
         with tm("solve"):
-            ksp = self.snes.getKSP()
             ksp.setOperators(prob.A)
-            ksp.solve(b, du)
-        ok = ksp.getConvergedReason() > 0 and np.isfinite(du.norm())
+            try:
+                ksp.solve(b, du)
+                reason = ksp.getConvergedReason()
+            except PETSc.Error as exc:
+                log.debug("tangent predictor: KSP raised %s", exc)
+                reason = -999
+        self._after_linear_failure(reason)
+        ok = reason > 0 and np.isfinite(du.norm())
+        with tm("communication"):
+            ok = bool(self.comm.allreduce(int(ok), op=_min_op()))   # one verdict everywhere
         if ok:
             x_old.axpy(1.0, du)
             x_old.copy(_compat.petsc_vec(u))
         u.x.scatter_forward()
         if not ok:                      # singular tangent (e.g. a slack network): plain guess
             u.x.array[:] = u_old
+            u.x.scatter_forward()
             if self.comm.rank == 0:
-                log.info("  tangent predictor failed (KSP reason %d); using the previous state",
-                         ksp.getConvergedReason())
+                log.info("  tangent predictor failed (KSP reason %s); using the previous state",
+                         "PETSc error" if reason == -999 else reason)
         for v in (b, du, x_old):
             v.destroy()
 
@@ -448,6 +490,11 @@ class MacroSolver:
                  "unstable %d  cut-backs %d  %s", rec.step, rec.load, rec.snes_iterations, res,
                  rec.micro_iterations, rec.micro_max_iterations, rec.micro_failures,
                  rec.micro_unstable, rec.cutbacks, forces)
+        if rec.micro_unstable:
+            log.warning("step %d: %d committed micro equilibria are UNSTABLE (a negative "
+                        "stiffness eigenvalue): this state is not unique, and the answer may "
+                        "depend on the path, the solver and the rank count", rec.step,
+                        rec.micro_unstable)
         if rec.reason == STALL_REASON:
             log.info("  step %d accepted by the stall rule: |R| %.3e <= %.3g |R0| (%.3e) after "
                      "%d iterations, the residual no longer falling (micro points switching "
@@ -459,3 +506,8 @@ class MacroSolver:
 def _max_op():
     from mpi4py import MPI
     return MPI.MAX
+
+
+def _min_op():
+    from mpi4py import MPI
+    return MPI.MIN
