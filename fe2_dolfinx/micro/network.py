@@ -182,12 +182,36 @@ def load_network(path) -> Network:
             names the file and the offending key/value).
     """
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise NetworkFormatError(f"{path}: expected a network file, got a folder or a special file")
     try:
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise NetworkFormatError(f"{path}: no such network file") from None
     except Exception as e:  # noqa: BLE001 -- any reader failure means "not a network file"
         raise NetworkFormatError(f"{path}: expected a numpy .npz network file, could not read it ({e})") from None
+    if not hasattr(z, "files"):                  # a bare .npy array, not an archive
+        raise NetworkFormatError(f"{path}: expected a numpy .npz archive of arrays (nodes, "
+                                 f"segments, boundary), got a single .npy array")
+    try:
+        return _network_from_npz(z, path)
+    except NetworkFormatError:
+        raise
+    except ValueError as e:
+        # np.load(allow_pickle=False) refuses object arrays when they are read: a network
+        # file holds plain numbers and strings, never pickled Python objects (which would run
+        # code when unpickled)
+        if "allow_pickle" in str(e) or "Object arrays" in str(e):
+            raise NetworkFormatError(f"{path}: holds pickled Python objects (an object array); "
+                                     f"expected plain numeric arrays and strings: network files "
+                                     f"are never unpickled (docs/security.md)") from None
+        raise NetworkFormatError(f"{path}: damaged or malformed network file ({e})") from None
+    except Exception as e:  # noqa: BLE001 -- zip/CRC/zlib errors of a damaged archive
+        raise NetworkFormatError(f"{path}: damaged network file ({type(e).__name__}: {e})") from None
+
+
+def _network_from_npz(z, path: Path) -> Network:
+    """The Network of an open archive (closed on return)."""
     with z:
         missing = [k for k in ("nodes", "segments", "boundary") if k not in z.files]
         if missing:
@@ -198,6 +222,9 @@ def load_network(path) -> Network:
                 meta = json.loads(str(z["meta"]))
             except json.JSONDecodeError as e:
                 raise NetworkFormatError(f"{path}: key 'meta' is not valid JSON ({e})") from None
+            if not isinstance(meta, dict):
+                raise NetworkFormatError(f"{path}: key 'meta': expected a JSON object, got "
+                                         f"{type(meta).__name__}")
         for key in ("source", "license", "notes"):
             s = _str_entry(z, key)
             if s is not None:
