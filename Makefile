@@ -20,7 +20,7 @@ endif
 export DEMO_ARGS
 PYTEST_ARGS ?=
 # The MPI stage runs these folders (those that exist) with -m "$(MPI_MARKERS)".
-MPI_TEST_DIRS := $(wildcard tests/macro tests/demos)
+MPI_TEST_DIRS := $(wildcard tests/macro tests/demos tests/robustness)
 MPI_MARKERS   ?= mpi and not slow
 
 # mpirun refuses to start as root without these.

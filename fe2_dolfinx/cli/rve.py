@@ -194,6 +194,9 @@ def _model(c, net):
     from dataclasses import fields
 
     from ..micro.rve import NetworkRVE
+    if len(net.interior) == 0:
+        raise InputError(f"network: no free node after clean-up ({net.summary()}); expected a "
+                         f"network with interior nodes (more fibrils), or --model affine")
     extra = {}
     if "max_substeps" in {f.name for f in fields(NetworkRVE)}:
         # the load path does its own continuation (halving from the last converged sub-step);

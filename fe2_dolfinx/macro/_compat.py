@@ -176,13 +176,66 @@ _GMSH_QUAD, _GMSH_LINE, _GMSH_POINT = 3, 1, 15
 MSH_HEADER = b"$MeshFormat"
 
 
+#: read in a child process first: gmsh's MSH reader is not hardened against malformed files
+#: (an element count smaller than the elements listed ends in "double free or corruption"
+#: and an abort, measured with gmsh 4.8.4); a crash there is a clear error here
+_MSH_PROBE = """
+import sys, gmsh
+gmsh.initialize(readConfigFiles=False)
+gmsh.option.setNumber("General.Terminal", 0)
+try:
+    gmsh.merge(sys.argv[1])
+    gmsh.model.mesh.getNodes()
+    for dim, tag in gmsh.model.getPhysicalGroups():
+        for ent in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
+            gmsh.model.mesh.getElements(dim, ent)
+except Exception as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(3)
+gmsh.finalize()
+"""
+#: seconds the probe may take (the packaged 3 x 5 mesh: 0.5 s CPU, most of it gmsh's import)
+MSH_PROBE_TIMEOUT = 120
+
+
+def _probe_msh(copy: Path, path: Path) -> None:
+    """Read ``copy`` with gmsh in a child process; InputError if it crashes or fails."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    # a plain child: not an MPI process (no launcher variables), no user start-up files
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("OMPI_", "PMIX_", "PMI_", "HYDRA_", "MPI_"))}
+    try:
+        res = subprocess.run([sys.executable, "-I", "-c", _MSH_PROBE, str(copy)], env=env,
+                             capture_output=True, text=True, timeout=MSH_PROBE_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        raise InputError(f"scene.mesh.file: {str(path)!r}: gmsh did not finish reading it in "
+                         f"{MSH_PROBE_TIMEOUT} s") from None
+    if res.returncode == 0:
+        return
+    if res.returncode < 0:
+        try:
+            sig = signal.Signals(-res.returncode).name
+        except ValueError:
+            sig = str(-res.returncode)
+        last = res.stderr.strip().splitlines()[-1] if res.stderr.strip() else ""
+        raise InputError(f"scene.mesh.file: {str(path)!r} is malformed: gmsh's reader crashed "
+                         f"on it ({sig}{': ' + last if last else ''})")
+    msg = res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"
+    raise InputError(f"scene.mesh.file: {str(path)!r}: gmsh could not read it ({msg})")
+
+
 def _merge_msh_as_data(gmsh, path: Path) -> None:
     """Merge an MSH file into the current gmsh model as data only (rank-local).
 
     gmsh's ``merge`` also reads a sibling ``<file>.opt`` (an options *script*, which may run
     shell commands) and sends any file whose first line is not an MSH header to the script
     interpreter. So the bytes are checked for the MSH header and merged from a private copy in
-    a fresh temporary folder (no sibling there), which is removed afterwards.
+    a fresh temporary folder (no sibling there), which is removed afterwards. The copy is read
+    in a child process first (:data:`_MSH_PROBE`): a file that crashes gmsh's reader is an
+    :class:`~fe2_dolfinx.errors.InputError`, not an abort of the run.
     """
     import shutil
     import tempfile
@@ -199,6 +252,7 @@ def _merge_msh_as_data(gmsh, path: Path) -> None:
     try:
         copy = Path(tmp) / "mesh.msh"
         copy.write_bytes(data)
+        _probe_msh(copy, path)
         try:
             gmsh.merge(str(copy))
         except Exception as exc:                # noqa: BLE001 -- gmsh raises plain Exception

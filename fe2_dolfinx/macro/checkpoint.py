@@ -383,6 +383,9 @@ def _restore(S, path: Path, meta: dict, scale: float):
     except InputError:
         raise
     except Exception as exc:         # noqa: BLE001 -- inconsistent arrays of a damaged file
+        if isinstance(exc, ValueError) and "allow_pickle" in str(exc):
+            raise InputError(f"resume: {str(path)!r} holds pickled Python objects; a "
+                             f"checkpoint holds plain arrays and is never unpickled") from None
         raise InputError(f"resume: {str(path)!r} is damaged or inconsistent "
                          f"({type(exc).__name__}: {exc})") from None
     S.u.x.array[:] = u

@@ -170,7 +170,8 @@ def snapshot_files(run_dir) -> list:
 
 
 def _topologies(run_dir, regions):
-    return {r: np.load(Path(run_dir) / "snapshots" / f"topology_{r}.npz") for r in regions}
+    return {r: np.load(Path(run_dir) / "snapshots" / f"topology_{r}.npz", allow_pickle=False)
+            for r in regions}
 
 
 def _segments_in_cell(x_rve, seg, centre, size, scale):
@@ -197,7 +198,7 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     if not files:
         return None
     snap = Path(snap) if snap is not None else files[-1]
-    s = np.load(snap)
+    s = np.load(snap, allow_pickle=False)
     regions = [str(r) for r in s["regions"]]
     topo = _topologies(run_dir, regions)
     V = s["vertices"] + s["u_vertices"]                   # deformed vertices (n, 4, 2)
@@ -254,7 +255,7 @@ def plot_rve_closeups(run_dir, snap=None, out=None, points=None, title=None):
     files = snapshot_files(run_dir)
     if not files:
         return None
-    s = np.load(Path(snap) if snap is not None else files[-1])
+    s = np.load(Path(snap) if snap is not None else files[-1], allow_pickle=False)
     regions = [str(r) for r in s["regions"]]
     topo = _topologies(run_dir, regions)
     lo, hi = s["vertices"].reshape(-1, 2).min(0), s["vertices"].reshape(-1, 2).max(0)

@@ -119,23 +119,26 @@ def build_scene(scene: Scene, comm):
 
 def check_output_dir(outdir) -> Path:
     """InputError unless ``outdir`` is a folder or can be made: nothing in its path is a file,
-    and the nearest existing folder is writable. Not collective (creates nothing)."""
+    and a folder can be made in the nearest existing one (tried with a temporary folder, removed
+    at once: ``--check`` leaves nothing behind). Not collective."""
+    import tempfile
+
     from ..errors import InputError
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InputError(f"output folder {str(outdir)!r}: exists and is not a folder; expected a "
                          f"folder (give another --out)")
     parent = outdir
-    while not parent.exists():
-        if parent.parent == parent:
-            break
+    while not parent.exists() and parent.parent != parent:
         parent = parent.parent
-    if parent.exists() and not parent.is_dir():
+    if not parent.is_dir():
         raise InputError(f"output folder {str(outdir)!r} cannot be made: {str(parent)!r} is a "
                          f"file, not a folder")
-    if parent.is_dir() and not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"output folder {str(outdir)!r} cannot be made: no permission to write "
-                         f"in {str(parent)!r}")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".fe2-check-", dir=parent))
+    except OSError as exc:
+        raise InputError(f"output folder {str(outdir)!r} cannot be made: no folder can be made "
+                         f"in {str(parent)!r} ({exc.strerror or exc})") from None
     return outdir
 
 
