@@ -237,9 +237,25 @@ def _mesh_file(where, v):
 
 
 def _out_dir(where, v):
+    """A scene writes only below the current folder: a relative path without "..". (A folder
+    anywhere else is the user's choice: ``--out``.)"""
     v = _str(where, v)
-    if not v.strip() or "\0" in v:
-        raise SceneError(f"{where}: expected a folder name, got {v!r}")
+    p = Path(v)
+    if not v.strip() or "\0" in v or p.is_absolute() or ".." in p.parts or v.startswith("~"):
+        raise SceneError(f"{where}: expected a relative folder below the current one (no "
+                         f"absolute path, no '..'; give any other folder with --out), got {v!r}")
+    return v
+
+
+#: a scene name: it names the default output folder out_<name>, so no path separators
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}")
+
+
+def _name(where, v):
+    v = _str(where, v)
+    if not _NAME.fullmatch(v):
+        raise SceneError(f"{where}: expected a name of letters, digits and _ . + - (it names the "
+                         f"output folder out_<name>), got {v!r}")
     return v
 
 
@@ -248,7 +264,7 @@ def _out_dir(where, v):
 _REQ = object()
 
 SCHEMA = {
-    "scene": {"name": (_str, "scene"), "description": (_str, "")},
+    "scene": {"name": (_name, "scene"), "description": (_str, "")},
     "mesh": {
         "type": (_choice("rectangle", "gmsh"), "rectangle"),
         "size": (lambda w, v: _pair(w, v, _length), [1.0, 1.0]),

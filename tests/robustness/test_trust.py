@@ -127,6 +127,24 @@ def test_petsc_options_that_write_files_or_leave_the_prefix_refused(work, fe2, o
     assert new_files(work, before) == []
 
 
+@pytest.mark.parametrize("override,message", [
+    ('output.dir="/tmp/fe2-elsewhere"', "scene.output.dir: expected a relative folder below the current one"),
+    ('output.dir="../elsewhere"', "scene.output.dir: expected a relative folder below the current one"),
+    ('output.dir="~/elsewhere"', "scene.output.dir: expected a relative folder below the current one"),
+    ('scene.name="../../elsewhere"', "scene.scene.name: expected a name of letters, digits"),
+])
+def test_a_scene_writes_only_below_the_current_folder(work, fe2, override, message):
+    """A scene picks its output folder (out_<name> or output.dir), but only below the current
+    folder; --out (the user's choice) may be anywhere."""
+    write_on_rank0(work / "scene.toml", SCENE)
+    before = new_files(work.parent)
+    rc, err = fe2("run", work / "scene.toml", "--set", override)
+    assert rc == 2 and message in err, err
+    barrier()
+    assert new_files(work.parent, before) == []
+    assert not Path("/tmp/fe2-elsewhere").exists()
+
+
 def test_monitors_go_to_the_output_not_to_files(work, fe2):
     write_on_rank0(work / "scene.toml", SCENE)
     rc, err = fe2("run", work / "scene.toml", "--out", work / "run",
