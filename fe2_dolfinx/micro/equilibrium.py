@@ -38,6 +38,8 @@ __all__ = ["NetworkTopology", "NetworkMechanics", "NewtonOptions", "EquilibriumR
            "solve_equilibrium", "minimize_energy", "condense", "TWO_PI"]
 
 TWO_PI = 2.0 * np.pi
+#: the blocks of the stiffness (free/boundary rows x free/boundary columns), in storage order
+K_BLOCKS = ("ii", "ib", "bi", "bb")
 #: reference angle (rad) below which two segments at a node count as overlapping
 DEGENERATE_ANGLE = 1e-6
 _R = np.array([[0.0, -1.0], [1.0, 0.0]])  # rotation by +90°
@@ -160,6 +162,53 @@ class NetworkTopology:
         hit = np.flatnonzero(rows_ii == b["indices"])
         diag[rows_ii[hit]] = hit
         self.diag_ii = diag
+        # the stiffness of a point is held as the data of its four blocks, one after the other
+        # (K_BLOCKS order): K[:, kslice(name)] is block ``name``'s CSR data
+        self.k_offsets, off = {}, 0
+        for name in K_BLOCKS:
+            nnz = len(self.blocks[name]["indices"])
+            self.k_offsets[name] = (off, off + nnz)
+            off += nnz
+        self.nnz_K = off
+        # local entry -> position in K (each local entry belongs to exactly one block)
+        dst = np.full(self.n_loc_mat, -1, np.int64)
+        for name in K_BLOCKS:
+            S = self.blocks[name]["S"].tocoo()
+            dst[S.col] = self.k_offsets[name][0] + S.row
+        self.k_dst = dst
+        self.S_K = sp.vstack([self.blocks[name]["S"] for name in K_BLOCKS]).tocsr()
+
+    def kslice(self, name: str) -> slice:
+        """The columns of the stiffness data K (n, nnz_K) that hold block ``name``."""
+        a, b = self.k_offsets[name]
+        return slice(a, b)
+
+    @property
+    def ldl_symbolic(self):
+        """The symbolic LDLᵀ of the ii block in :attr:`ii_order`, shared by every point
+        (compiled backend, :class:`~.ldl.Symbolic`; built once, about 10-20 ms at 500 fibrils)."""
+        if getattr(self, "_ldl_symbolic", None) is None:
+            from .ldl import Symbolic
+            o = self.ii_order
+            self._ldl_symbolic = Symbolic(o["q"], o["indptr"], o["indices"], o["map"])
+        return self._ldl_symbolic
+
+    @property
+    def kernel_data(self) -> dict:
+        """Index arrays of the compiled assembly (:func:`~.kernels.assemble`)."""
+        if getattr(self, "_kernel_data", None) is None:
+            m = len(self.seg)
+            nt = len(self.triples)
+            self._kernel_data = dict(
+                seg=np.ascontiguousarray(self.seg, np.int64),
+                L0=np.ascontiguousarray(self.L0, np.float64),
+                tri=np.ascontiguousarray(self.triples.reshape(nt, 3), np.int64),
+                theta0=np.ascontiguousarray(self.theta0, np.float64),
+                degenerate=np.ascontiguousarray(self.degenerate, np.bool_),
+                seg_dst=np.ascontiguousarray(self.k_dst[:16 * m].reshape(m, 16)),
+                tri_dst=np.ascontiguousarray(self.k_dst[16 * m:].reshape(nt, 36)),
+                fdofs=np.ascontiguousarray(self.fdofs, np.int64))
+        return self._kernel_data
 
     @property
     def ii_order(self) -> dict:
@@ -188,6 +237,16 @@ class NetworkTopology:
         return self._ii_order
 
     # --------------------------------------------------------------------- helpers
+    def dense_K(self, K: np.ndarray) -> np.ndarray:
+        """The full (ndof, ndof) stiffness of one point from its data K (nnz_K,) (tests)."""
+        out = np.zeros((self.ndof, self.ndof))
+        dofs = {True: self.fdofs, False: self.bdofs}
+        for name, (rf, cf) in zip(K_BLOCKS, ((True, True), (True, False), (False, True),
+                                             (False, False))):
+            B = self.block_matrix(name, K[self.kslice(name)]).toarray()
+            out[np.ix_(dofs[rf], dofs[cf])] = B
+        return out
+
     def block_matrix(self, name: str, vals: np.ndarray) -> sp.csr_matrix:
         """Block ``name`` of one point as a CSR matrix from its data array (nnz,)."""
         b = self.blocks[name]
@@ -257,12 +316,45 @@ class NetworkMechanics:
         angular: angular law (``moment(theta, theta0) -> (m, dm/dθ)``), or None for none.
         chord_sign_width: width (rad) of the smoothed sign g of the chord force around θ = π
             (0: the paper's sharp sign).
+        backend: ``"numba"`` (compiled kernels, :mod:`.kernels` and :mod:`.ldl`), ``"numpy"``
+            (the reference) or ``"auto"`` (default: :func:`~.backend.default_backend`). A law
+            the compiled kernels do not know (a user's own) runs on the reference; the resolved
+            name is what the object holds.
     """
 
     topo: NetworkTopology
     law: object = field(default_factory=ExponentialLaw)
     angular: object = field(default_factory=AngularSpring)
     chord_sign_width: float = 0.05
+    backend: str = "auto"
+
+    def __post_init__(self):
+        from .backend import resolve_backend
+        name = resolve_backend(self.backend)
+        prm = None
+        if name == "numba":
+            from .kernels import law_params
+            prm = law_params(self.law, self.angular, self.topo.rotation, self.barrier_K,
+                             self.chord_sign_width)
+            if prm is None:
+                log.info("backend numba: the law %s / %s is not compiled; the reference "
+                         "(numpy) assembly runs", type(self.law).__name__,
+                         type(self.angular).__name__)
+                name = "numpy"
+        object.__setattr__(self, "backend", name)
+        object.__setattr__(self, "_prm", prm)
+        topo = self.topo
+        if isinstance(self.angular, AngularSpring):
+            tb = np.where(topo.degenerate, 0.0,
+                          np.minimum(self.angular.theta_barrier, 0.5 * topo.theta0))
+        else:
+            tb = np.zeros(len(topo.theta0))
+        object.__setattr__(self, "_theta_b", np.ascontiguousarray(tb, np.float64))
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled kernels run (``backend == "numba"``)."""
+        return self.backend == "numba"
 
     @property
     def force_scale(self) -> float:
@@ -282,15 +374,81 @@ class NetworkMechanics:
             theta_ref: (n, n_triples) angles of a nearby configuration; the angles at ``x`` are
                 unwrapped continuously from them (default: the reference angles θ0), so a
                 segment that jumps past its angular neighbour shows up as θ ≤ 0 or θ ≥ 2π.
-            need_K: also return local stiffness values (n, n_loc_mat).
+            need_K: also return the stiffness data K (n, nnz_K): the CSR data of the blocks
+                ii, ib, bi, bb one after the other (:meth:`NetworkTopology.kslice`).
             need_dcap: also return ∂g/∂cap (n, ndof) (zero where no segment is capped).
 
         Returns:
-            dict with ``g`` (n, ndof), ``K_loc`` (or None), ``dg_dcap`` (or None),
-            ``T`` (n, m) segment forces, ``lam`` (n, m) stretches, ``theta`` (n, n_triples)
+            dict with ``g`` (n, ndof), ``K`` (or None), ``dg_dcap`` (or None),
+            ``T`` (n, m) segment forces, ``theta`` (n, n_triples)
             unwrapped angles, ``valid`` (n,) False where a segment crossed its neighbour
-            (θ outside (0, 2π)); the forces of such points are NaN.
+            (θ outside (0, 2π)); the forces of such points are NaN. The reference backend
+            also returns the local element matrices ``K_loc`` (n, n_loc_mat) with ``K``.
         """
+        if self.compiled:
+            return self._evaluate_compiled(x, cap, need_K, need_dcap, theta_ref)
+        return self._evaluate_numpy(x, cap, need_K, need_dcap, theta_ref)
+
+    def _evaluate_compiled(self, x, cap, need_K, need_dcap, theta_ref):
+        from .kernels import assemble
+        topo = self.topo
+        kd = topo.kernel_data
+        n = x.shape[0]
+        nt = len(topo.triples)
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        capv = np.full(n, np.inf) if cap is None else np.ascontiguousarray(
+            np.broadcast_to(np.asarray(cap, float), (n,)))
+        ref = (np.broadcast_to(topo.theta0, (n, nt)) if theta_ref is None
+               else np.ascontiguousarray(theta_ref, dtype=np.float64))
+        g = np.empty((n, topo.ndof))
+        K = np.empty((n, topo.nnz_K if need_K else 0))
+        T = np.empty((n, len(topo.seg)))
+        theta = np.empty((n, nt))
+        valid = np.empty(n, np.bool_)
+        assemble(x, capv, ref, kd["seg"], kd["L0"], kd["tri"], kd["theta0"], self._theta_b,
+                 kd["degenerate"], kd["seg_dst"], kd["tri_dst"], self._prm, bool(need_K),
+                 g, K, T, theta, valid)
+        out = dict(g=g, T=T, theta=theta, valid=valid, K=K if need_K else None)
+        if need_dcap:
+            out["dg_dcap"] = self.dg_dcap(x, cap)
+        return out
+
+    def factorize(self, vals: np.ndarray):
+        """Factorisations of the ii blocks of many points (one batch).
+
+        Args:
+            vals: (k, nnz_ii) ii-block data (``K[:, topo.kslice("ii")]``, shifts included).
+
+        Returns:
+            an object with ``solve(rhs, lanes=None)`` (rhs (k', nf) or (k', nf, m) for the
+            points ``lanes``), ``negative_pivots()`` (k,) and ``singular`` (k,) bool (an exactly
+            singular point: its solutions are NaN). Compiled backend: :class:`~.ldl.BatchedLDL`
+            (LDLᵀ, or LDU for the chord model); reference: SuperLU (:class:`BlockLU`).
+        """
+        symmetric = self.topo.rotation != "chord"
+        if self.compiled:
+            from .ldl import BatchedLDL
+            return BatchedLDL(self.topo.ldl_symbolic, vals, 0, symmetric)
+        return SuperLUBatch(self.topo, vals)
+
+    def step_scale(self, xf, dx, opts, theta) -> np.ndarray:
+        """(k,) largest factor ≤ 1 keeping each step within the trust limits of ``opts``
+        (``theta`` (k, n_triples): the angles at ``xf``, for the angular-gap limit)."""
+        if self.compiled:
+            from .kernels import step_scale
+            kd = self.topo.kernel_data
+            out = np.empty(xf.shape[0])
+            nt = len(self.topo.triples)
+            step_scale(np.ascontiguousarray(xf, np.float64), np.ascontiguousarray(dx, np.float64),
+                       kd["fdofs"], kd["seg"], kd["L0"], kd["tri"] if self.angular is not None
+                       else kd["tri"][:0], kd["degenerate"],
+                       np.ascontiguousarray(theta, np.float64).reshape(len(out), nt),
+                       float(opts.max_step), float(opts.max_rotation), float(opts.max_dstretch),
+                       float(opts.max_gap_closure), out)
+            return out
+        return _step_scale(self.topo, xf, dx, opts, theta if self.angular is not None else None)
+
+    def _evaluate_numpy(self, x, cap, need_K, need_dcap, theta_ref):
         topo = self.topo
         n = x.shape[0]
         s = topo.seg
@@ -330,6 +488,9 @@ class NetworkMechanics:
             out["g"][~valid] = np.nan
         if need_K:
             out["K_loc"] = np.concatenate([Kseg.reshape(n, -1), Ktri.reshape(n, -1)], axis=1)
+            out["K"] = np.asarray((topo.S_K @ out["K_loc"].T).T)
+        else:
+            out["K"] = None
         return out
 
     def dg_dcap(self, x: np.ndarray, cap) -> np.ndarray:
@@ -443,6 +604,13 @@ class NewtonOptions:
         max_rotation: largest segment rotation per Newton step (rad, linearised).
         max_dstretch: largest change of a segment stretch per Newton step.
         ls_max: line-search halvings before the step is rejected and regularisation raised.
+        max_gap_closure: largest fraction of the gap between an angular pair's angle and 0
+            (closing) or 2π (opening) that one step may close, linearised (0: no limit). A
+            fraction-to-the-boundary rule, as in interior-point methods: a pair next to the
+            crossing barrier cannot be stepped through it, where the energy's quadratic model
+            fails (warm scene-2 points with a pair inside the barrier: the full Newton step
+            crossed the pair, and six rejected steps raised the shift before any step was
+            accepted, 12 iterations instead of 3; ``docs/performance.md``).
         mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
             applied after a singular factorisation; a shift relaxed below it is dropped.
         mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
@@ -473,6 +641,7 @@ class NewtonOptions:
     mu0: float = 1e-8
     mu_reject: float = 1e-6
     xtol: float = 1e-12
+    max_gap_closure: float = 0.5
 
 
 @dataclass
@@ -489,7 +658,7 @@ class EquilibriumResult:
     theta: np.ndarray | None = None  # (n, n_triples) unwrapped angles at x
     mu: np.ndarray | None = None     # (n,) final Levenberg-Marquardt shift (relative)
     g: np.ndarray | None = None      # (n, ndof) internal force at x
-    K_loc: np.ndarray | None = None  # (n, n_loc_mat) local stiffness values at x
+    K: np.ndarray | None = None      # (n, nnz_K) stiffness data at x (NetworkTopology.kslice)
     factors: FactorCache | None = None
 
 
@@ -578,6 +747,56 @@ class BlockLU:
         return _negative_pivots(self.lu, self.n, self.nf)
 
 
+class SuperLUBatch:
+    """The reference factorisation of a batch: one :class:`BlockLU` of all points, or, where
+    SuperLU finds the block-diagonal matrix exactly singular, one per point (so that a singular
+    point marks only itself: the answer of a point never depends on the batch it is in).
+
+    Args:
+        topo: the topology; vals: (k, nnz_ii) ii-block data.
+
+    Attributes:
+        singular: (k,) bool.
+    """
+
+    def __init__(self, topo: "NetworkTopology", vals: np.ndarray):
+        k = vals.shape[0]
+        self.n, self.nf = k, topo.nf
+        self.singular = np.zeros(k, bool)
+        try:
+            self.parts = [(BlockLU(topo, vals), np.arange(k))]
+        except RuntimeError:
+            self.parts = []
+            for p in range(k):      # failure path only
+                try:
+                    self.parts.append((BlockLU(topo, vals[p:p + 1]), np.array([p])))
+                except RuntimeError:
+                    self.singular[p] = True
+
+    def solve(self, rhs: np.ndarray, lanes=None) -> np.ndarray:
+        """Solve for the points ``lanes`` (default all): rhs (k', nf) or (k', nf, m)."""
+        lanes = np.arange(self.n) if lanes is None else np.asarray(lanes)
+        out = np.full(rhs.shape, np.nan)
+        where = np.full(self.n, -1)
+        where[lanes] = np.arange(len(lanes))
+        for lu, pts in self.parts:
+            sel = where[pts]
+            if np.all(sel >= 0) and len(self.parts) == 1 and len(lanes) == self.n:
+                out[sel] = lu.solve(rhs[sel])
+                continue
+            full = np.zeros((len(pts),) + rhs.shape[1:])
+            full[sel >= 0] = rhs[sel[sel >= 0]]
+            x = lu.solve(full)
+            out[sel[sel >= 0]] = x[sel >= 0]
+        return out
+
+    def negative_pivots(self) -> np.ndarray:
+        neg = np.full(self.n, -1)
+        for lu, pts in self.parts:
+            neg[pts] = lu.negative_pivots()
+        return neg
+
+
 #: factorised blocks a :class:`FactorCache` keeps: per point of its solve, and at least (a
 #: memory bound: 128 blocks of 550 fibrils are about 250 MB; small solves are never capped)
 FACTOR_BLOCKS_PER_POINT = 2
@@ -655,8 +874,10 @@ def _merit(mech, g, T):
     return np.linalg.norm(g[:, mech.topo.fdofs], axis=1) / _force_scale(mech, T)
 
 
-def _step_scale(topo, xf, dx, opts):
-    """Largest factor ≤ 1 keeping the step within the trust limits of ``opts`` (per point)."""
+def _step_scale(topo, xf, dx, opts, theta=None):
+    """Largest factor ≤ 1 keeping the step within the trust limits of ``opts`` (per point);
+    with the angles ``theta`` (n, n_triples) at ``xf`` also the angular-gap limit
+    (``opts.max_gap_closure``)."""
     n = xf.shape[0]
     mx = np.max(np.abs(dx), axis=1, initial=0.0)
     scale = np.where(mx > opts.max_step, opts.max_step / np.maximum(mx, 1e-300), 1.0)
@@ -674,6 +895,22 @@ def _step_scale(topo, xf, dx, opts):
     q = np.max(dlam, axis=1, initial=0.0)
     scale = np.minimum(scale, np.where(r > opts.max_rotation, opts.max_rotation / np.maximum(r, 1e-300), 1.0))
     scale = np.minimum(scale, np.where(q > opts.max_dstretch, opts.max_dstretch / np.maximum(q, 1e-300), 1.0))
+    t = topo.triples
+    if theta is not None and opts.max_gap_closure > 0 and len(t):
+        # linearised angle change of each pair: dθ = ∇θ · u = p_b · δb − p_a · δa
+        a = x[:, t[:, 1]] - x[:, t[:, 0]]
+        b = x[:, t[:, 2]] - x[:, t[:, 0]]
+        da = u[:, t[:, 1]] - u[:, t[:, 0]]
+        db = u[:, t[:, 2]] - u[:, t[:, 0]]
+        cross_a = a[..., 0] * da[..., 1] - a[..., 1] * da[..., 0]
+        cross_b = b[..., 0] * db[..., 1] - b[..., 1] * db[..., 0]
+        dth = (cross_b / np.maximum(np.einsum("pti,pti->pt", b, b), 1e-300)
+               - cross_a / np.maximum(np.einsum("pti,pti->pt", a, a), 1e-300))
+        gap = np.where(dth < 0, theta, TWO_PI - theta)
+        lim = np.where(topo.degenerate | (gap <= 0), np.inf,
+                       opts.max_gap_closure * gap / np.maximum(np.abs(dth), 1e-300))
+        lim = np.min(lim, axis=1, initial=np.inf)
+        scale = np.minimum(scale, np.minimum(lim, 1.0))
     return scale
 
 
@@ -683,7 +920,7 @@ def _kscale(mech) -> float:
 
 
 def _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0) -> EquilibriumResult:
-    """The result record of a Newton solve. g, K_loc, T and the angles are those of the final
+    """The result record of a Newton solve. g, K, T and the angles are those of the final
     x of every point (the line searches evaluate their trials with the stiffness and keep what
     they accept), so nothing is evaluated again here."""
     topo = mech.topo
@@ -698,7 +935,7 @@ def _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0) -> Equil
     res = _residual_norm(mech, g, T)
     conv &= np.isfinite(res)
     out = EquilibriumResult(x, conv, its, res, barrier, nfact, time.perf_counter() - t0)
-    out.theta, out.mu, out.g, out.K_loc, out.factors = thr, mu, g, Kl, factors
+    out.theta, out.mu, out.g, out.K, out.factors = thr, mu, g, Kl, factors
     return out
 
 
@@ -741,12 +978,15 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     capsel = (lambda idx: None) if capa is None else (lambda idx: capa[idx])
 
     ev = mech.evaluate(xf.reshape(n, -1, 2), capa, need_K=True, theta_ref=thr)
-    g, Kl, T = ev["g"], ev["K_loc"], ev["T"]
+    g, Kl, T = ev["g"], ev["K"], ev["T"]
     thr = ev["theta"]
     res = _residual_norm(mech, g, T)
     merit = _merit(mech, g, T)
     nfact = 0
-    factors = FactorCache(n, topo.nf)
+    # the reference reuses its last factorisations for the tangent (condense); the compiled
+    # backend factorises afresh at the solution (cheaper than keeping them)
+    factors = None if mech.compiled else FactorCache(n, topo.nf)
+    ii = topo.kslice("ii")
     active = np.flatnonzero(np.isfinite(res))      # an invalid start cannot be repaired here
     if topo.nf == 0:
         conv[:] = True
@@ -757,21 +997,25 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[~done]
         if len(active) == 0 or it == opts.max_iter:
             break
-        na = len(active)
-        vals = (topo.blocks["ii"]["S"] @ Kl[active].T).T
+        vals = Kl[active, ii]
         vals[:, topo.diag_ii] += (mu[active] * kscale)[:, None]
-        try:
-            lu = BlockLU(topo, vals)
-        except RuntimeError:               # exactly singular: regularise all active points
-            mu[active] = np.maximum(mu[active] * 10, opts.mu0)
-            continue
+        lu = mech.factorize(vals)
+        del vals
         nfact += 1
-        factors.add(lu, active)
-        dx = -lu.solve(g[active][:, fd])
+        sing = lu.singular
+        if np.any(sing):                   # exactly singular: regularise those points
+            mu[active[sing]] = np.maximum(mu[active[sing]] * 10, opts.mu0)
+            if np.all(sing):
+                continue
+        dx = -lu.solve(g[active[~sing]][:, fd], np.flatnonzero(~sing))
+        if factors is not None:
+            factors.add(lu, active)
+        active = active[~sing]
+        na = len(active)
         its[active] += 1
         bad = ~np.all(np.isfinite(dx), axis=1)
         dx[bad] = 0.0
-        dx *= _step_scale(topo, xf[active], dx, opts)[:, None]
+        dx *= mech.step_scale(xf[active], dx, opts, thr[active])[:, None]
         small = np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol
         alpha = np.ones(na)
         pending = ~bad
@@ -797,11 +1041,11 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
             xa = trial[sel]
             ea = {k: ev[k][sel] for k in ("g", "T", "theta")}
             if len(sel):
-                ea["K_loc"] = ev["K_loc"][sel] if withK else mech.evaluate(
+                ea["K"] = ev["K"][sel] if withK else mech.evaluate(
                     xa.reshape(len(sel), -1, 2), capsel(acc), need_K=True,
-                    theta_ref=thr[acc])["K_loc"]
+                    theta_ref=thr[acc])["K"]
                 xf[acc] = xa
-                g[acc], Kl[acc], T[acc], thr[acc] = ea["g"], ea["K_loc"], ea["T"], ea["theta"]
+                g[acc], Kl[acc], T[acc], thr[acc] = ea["g"], ea["K"], ea["T"], ea["theta"]
                 res[acc], merit[acc] = rn[sel], mn[sel]
             pending[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
@@ -865,11 +1109,12 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     nt = len(topo.triples)
     thr = np.broadcast_to(topo.theta0, (n, nt)).copy() if theta_ref is None else np.array(theta_ref, float)
     ev = mech.evaluate(xf.reshape(n, -1, 2), capa, need_K=True, theta_ref=thr)
-    g, Kl, T = ev["g"], ev["K_loc"], ev["T"]
+    g, Kl, T = ev["g"], ev["K"], ev["T"]
     thr = ev["theta"]
     res = _residual_norm(mech, g, T)
     nfact = 0
-    factors = FactorCache(n, topo.nf)
+    factors = None if mech.compiled else FactorCache(n, topo.nf)
+    ii = topo.kslice("ii")
     active = np.flatnonzero(np.isfinite(res))
     if topo.nf == 0:
         conv[:] = True
@@ -880,7 +1125,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[~done]
         if len(active) == 0 or it == max_iter:
             break
-        vals0 = (topo.blocks["ii"]["S"] @ Kl[active].T).T
+        vals0 = Kl[active, ii]
         # the smallest shift that makes K_ii + μ k I positive definite (per point); each
         # round's factorisation is used at once and dropped (memory: one at a time)
         dx = np.zeros((len(active), topo.nf))
@@ -889,20 +1134,18 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         for _ in range(30):
             if len(todo) == 0:
                 break
-            v = vals0[todo].copy()
+            v = vals0[todo]
             v[:, topo.diag_ii] += (mu[active[todo]] * kscale)[:, None]
-            try:
-                lu = BlockLU(topo, v)
-                neg = lu.negative_pivots()
-            except RuntimeError:
-                lu, neg = None, np.ones(len(todo), int)
+            lu = mech.factorize(v)
+            del v
+            neg = lu.negative_pivots()
             nfact += 1
             pd = neg == 0
-            if lu is not None and np.any(pd):
-                sol = -lu.solve(g[active[todo]][:, fd])
-                dx[todo[pd]] = sol[pd]
+            if np.any(pd):
+                sel = np.flatnonzero(pd)
+                dx[todo[pd]] = -lu.solve(g[active[todo[pd]]][:, fd], sel)
                 have[todo[pd]] = True
-                if np.all(pd):
+                if np.all(pd) and factors is not None:
                     factors.add(lu, active[todo])
             del lu
             bad = todo[~pd]
@@ -910,7 +1153,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
             todo = bad
         del vals0
         its[active] += 1
-        dx *= _step_scale(topo, xf[active], dx, opts)[:, None]
+        dx *= mech.step_scale(xf[active], dx, opts, thr[active])[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))
@@ -939,7 +1182,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                 fine = np.all(np.isfinite(evn["g"]), axis=1)
                 acc, s2 = ps[fine], np.flatnonzero(fine)
                 xf[acc] = trial[s2]
-                g[acc], Kl[acc], T[acc] = evn["g"][s2], evn["K_loc"][s2], evn["T"][s2]
+                g[acc], Kl[acc], T[acc] = evn["g"][s2], evn["K"][s2], evn["T"][s2]
                 thr[acc] = evn["theta"][s2]
                 res[acc] = _residual_norm(mech, evn["g"][s2], evn["T"][s2])
                 ok[sel[~fine]] = False
@@ -1052,15 +1295,15 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
     n = x.shape[0]
     m = M.shape[1]
     need_dcap = cap is not None and dcap is not None
-    if eq is not None and eq.K_loc is not None and eq.g is not None:
-        g, K = eq.g, eq.K_loc
+    if eq is not None and eq.K is not None and eq.g is not None:
+        g, K = eq.g, eq.K
         dgc = mech.dg_dcap(x, cap) if need_dcap else None
         factors = eq.factors
     else:
         ev = mech.evaluate(x, cap, need_K=True, need_dcap=need_dcap, theta_ref=theta_ref)
-        g, K, dgc = ev["g"], ev["K_loc"], ev.get("dg_dcap")
+        g, K, dgc = ev["g"], ev["K"], ev.get("dg_dcap")
         factors = None
-    V = {k: (topo.blocks[k]["S"] @ K.T).T for k in topo.blocks}
+    V = {k: K[:, topo.kslice(k)] for k in K_BLOCKS}
     nfd, nbd = topo.nf, len(topo.bdofs)
     # K_ib M and K_bb M for all points at once (block-diagonal sparse times stacked M)
     Ms = np.tile(M, (n, 1))
@@ -1071,7 +1314,7 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
     ok = np.all(np.isfinite(g), axis=1) & np.all(np.isfinite(K), axis=1)
     neg = np.full(n, -1)
     if nfd:
-        vals = V["ii"].copy()
+        vals = np.array(V["ii"])
         kscale = _kscale(mech)
         if mu:
             vals[:, topo.diag_ii] += mu * kscale
@@ -1089,25 +1332,21 @@ def condense(mech: NetworkMechanics, x: np.ndarray, M: np.ndarray, cap=None,
                     neg[tgt] = lu.negative_pivots()[factors.pos[tgt]]
         rest = np.flatnonzero(ok & ~done)
         if len(rest):
-            try:
-                lu = BlockLU(topo, vals[rest])
-                sol[rest] = lu.solve(rhs[rest])
-                if inertia:
-                    neg[rest] = lu.negative_pivots()
-            except RuntimeError:
-                # singular somewhere: point by point, with a tiny shift for floppy networks; a
-                # point that still fails gets NaN sensitivities and is reported by the caller
-                for p in rest:   # failure path only, not the hot path
-                    A = topo.block_matrix("ii", vals[p]).tocsc()
-                    for shift in (0.0, 1e-10, 1e-7):
-                        try:
-                            lu = _factorize(A + shift * kscale * sp.identity(nfd, format="csc"))
-                            sol[p] = lu.solve(np.ascontiguousarray(rhs[p]))
-                            if inertia and shift == 0.0:
-                                neg[p] = _negative_pivots(lu, 1, nfd)[0]
-                            break
-                        except RuntimeError:
-                            continue
+            lu = mech.factorize(vals[rest])
+            sol[rest] = lu.solve(rhs[rest])
+            if inertia:
+                neg[rest] = lu.negative_pivots()
+            # singular points: one by one with a tiny shift (floppy networks); a point that
+            # still fails gets NaN sensitivities and is reported by the caller
+            for p in rest[lu.singular]:     # failure path only, not the hot path
+                for shift in (1e-10, 1e-7):
+                    v = vals[p:p + 1].copy()
+                    v[:, topo.diag_ii] += shift * kscale
+                    lp = mech.factorize(v)
+                    if not lp.singular[0]:
+                        sol[p] = lp.solve(rhs[p:p + 1])[0]
+                        break
+            del lu
         dxi = -sol
     else:
         dxi = np.zeros((n, 0, m))

@@ -158,6 +158,9 @@ class NetworkRVE:
             instead of 87 / 126 (scene 3 / scene 2; 2-2.6× less CPU), scene 2's 20 points in the
             same equilibria (P to 5e-11), 4 of scene 3's 25 in others (P ≤ 0.44 %), where
             Newton had stopped at a saddle or another branch.
+        backend: the engine's implementation: ``"numba"`` (compiled), ``"numpy"`` (the
+            reference) or ``"auto"`` (default: numba where it imports; see
+            :mod:`~.backend`). The resolved name is what the model holds.
     """
 
     network: Network
@@ -175,6 +178,7 @@ class NetworkRVE:
     batch_size: int = 64
     leave_saddles: bool = False
     solver: str = "auto"
+    backend: str = "auto"
     name: str = "network"
 
     supports_Q = True
@@ -197,7 +201,9 @@ class NetworkRVE:
             raise InputError(f"cap: expected 'macro', a stretch > 1, or None, got {self.cap!r}")
         self.topo = NetworkTopology(self.network, self.rotation)
         self.mech = NetworkMechanics(self.topo, self.law,
-                                     None if self.rotation == "none" else self.angular)
+                                     None if self.rotation == "none" else self.angular,
+                                     backend=self.backend)
+        self.backend = self.mech.backend
         X = self.network.nodes
         self.Y_b = X[self.topo.bnodes] - CENTER
         self.N_b = self.network.boundary_normals()
@@ -381,9 +387,10 @@ class NetworkRVE:
         eq.substeps = np.ones(n, int)
 
         def merge(sel, sub, subsel=slice(None)):
-            for k in ("x", "converged", "residual", "barrier", "theta", "g", "K_loc"):
+            for k in ("x", "converged", "residual", "barrier", "theta", "g", "K"):
                 getattr(eq, k)[sel] = getattr(sub, k)[subsel]
-            eq.factors.forget(sel)          # their factorisations belong to the other solve
+            if eq.factors is not None:
+                eq.factors.forget(sel)      # their factorisations belong to the other solve
 
         def count(sel, sub):
             eq.iterations[sel] += sub.iterations
@@ -454,7 +461,7 @@ class NetworkRVE:
     def _leave_saddles(self, eq, x, M, cap, dcap, dxi, dfb, g, stable):
         """Replace converged saddle points by the stable equilibria that energy minimisation
         finds from a small random push off them (see ``leave_saddles``). Returns the updated
-        (x, dxi, dfb, g, stable); ``eq`` (its x, g, K_loc, theta) is updated in place."""
+        (x, dxi, dfb, g, stable); ``eq`` (its x, g, K, theta) is updated in place."""
         idx = np.flatnonzero(eq.converged & ~stable)
         if len(idx) == 0:
             return x, dxi, dfb, g, stable
@@ -484,7 +491,7 @@ class NetworkRVE:
             x = x.copy()
             x[pts] = sub.x[keep]
             eq.x = x
-            for k in ("g", "K_loc", "theta"):
+            for k in ("g", "K", "theta"):
                 getattr(eq, k)[pts] = getattr(sub, k)[keep]
             dxi, dfb, g = dxi.copy(), dfb.copy(), g.copy()
             dxi[pts], dfb[pts], g[pts] = out[0][good], out[1][good], out[2][good]

@@ -32,9 +32,10 @@ def test_negative_pivots_count_each_blocks_negative_eigenvalues():
     assert np.array_equal(got[known], np.array(expect)[known])
 
 
-def _warm_solve(rotation, n=6, seed=4):
+def _warm_solve(rotation, n=6, seed=4, backend="numpy"):
     net = generated(80, seed=seed)
-    rve = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, cap="macro")
+    rve = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, cap="macro",
+                     backend=backend)
     F0 = np.diag([1.03, 0.99])
     r0 = rve.evaluate(Kinematics(F0[None]), rve.initial_state(1), Want(tangent=True))
     assert r0.converged.all()
@@ -55,8 +56,8 @@ def _warm_solve(rotation, n=6, seed=4):
 
 @pytest.mark.parametrize("rotation", ["chord", "energy"])
 def test_reused_factorisation_gives_the_fresh_tangent(rotation, monkeypatch):
-    """condense(eq=...) refines the last Newton iterate's factorisation against the exact
-    K_ii(x*): no new factorisation, and the same sensitivities as a fresh factorisation at x*
+    """Reference backend: condense(eq=...) refines the last Newton iterate's factorisation
+    against the exact K_ii(x*): no new factorisation, and the same sensitivities as a fresh factorisation at x*
     to the refinement tolerance (1e-10 per column) times the conditioning (seen: ≤ 1e-10)."""
     rve, eq, M, cap, dcap = _warm_solve(rotation)
     fresh = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta)
@@ -72,12 +73,13 @@ def test_reused_factorisation_gives_the_fresh_tangent(rotation, monkeypatch):
 
 
 def test_refinement_falls_back_to_a_fresh_factorisation(monkeypatch):
-    """A factorisation far from K_ii(x*) does not contract: condense must factorise afresh."""
+    """Reference backend: a factorisation far from K_ii(x*) does not contract: condense must
+    factorise afresh."""
     rve, eq, M, cap, dcap = _warm_solve("energy")
     fresh = condense(rve.mech, eq.x, M, cap, dcap, theta_ref=eq.theta)
     # replace the cached factorisation by that of a badly wrong matrix (K_ii scaled by 1/10)
     topo = rve.topo
-    vals = (topo.blocks["ii"]["S"] @ eq.K_loc.T).T
+    vals = eq.K[:, topo.kslice("ii")]
     for j, (lu, pts) in enumerate(eq.factors.entries):
         if lu is not None:
             eq.factors.entries[j][0] = BlockLU(topo, 0.1 * vals[pts])
@@ -170,7 +172,7 @@ def test_stable_flag_matches_the_eigenvalues_of_K_ii():
     topo = m.topo
     x = m._initial_guess(Fs, None, r.state["theta"], r.state, np.arange(len(Fs)), predictor=False)
     ev = m.mech.evaluate(x, None, theta_ref=m.state_angles(r.state))
-    vals = (topo.blocks["ii"]["S"] @ ev["K_loc"].T).T
+    vals = ev["K"][:, topo.kslice("ii")]
     expect = [bool(np.linalg.eigvalsh(topo.block_matrix("ii", v).toarray()).min() > 0) for v in vals]
     conv = r.converged
     assert conv.sum() >= 6
@@ -192,7 +194,7 @@ def test_minimize_energy_leaves_a_saddle_for_the_buckled_minimum():
     assert abs(newton.x[0, 1, 1] - 0.5) < 1e-8                 # straight: the saddle
     assert abs(emin.x[0, 1, 1] - 0.5) > 0.02                   # bent
     for eq, want in ((newton, 1), (emin, 0)):
-        vals = (m.topo.blocks["ii"]["S"] @ eq.K_loc.T).T
+        vals = eq.K[:, m.topo.kslice("ii")]
         assert int(np.sum(np.linalg.eigvalsh(m.topo.block_matrix("ii", vals[0]).toarray()) < 0)) == want
     with pytest.raises(Exception, match="chord"):
         minimize_energy(NetworkRVE(chain(2), rotation="chord").mech, x0)
@@ -251,7 +253,7 @@ def test_leave_saddles_on_a_generated_network():
     topo = m.topo
     x = m._initial_guess(Fs, None, r.state["theta"], r.state, np.arange(len(Fs)), predictor=False)
     ev = m.mech.evaluate(x, None, theta_ref=m.state_angles(r.state))
-    vals = (topo.blocks["ii"]["S"] @ ev["K_loc"].T).T
+    vals = ev["K"][:, topo.kslice("ii")]
     for p in np.flatnonzero(r.converged):
         assert np.linalg.eigvalsh(topo.block_matrix("ii", vals[p]).toarray()).min() > 0, p
 
@@ -262,8 +264,11 @@ def test_leave_saddles_retries_a_push_that_crosses_segments(monkeypatch):
     lengths (invalid at some of the saddles, checked) the points still leave their saddles
     (seen on 500-fibril networks of scene 2 with the default push, at pairs with tiny angles)."""
     import fe2_dolfinx.micro.rve as R
+    from fe2_dolfinx.micro.equilibrium import NewtonOptions
     net = generated(60, seed=2)
-    kw = dict(angular=AngularSpring(K=0.005), rotation="energy", cap=None, solver="newton")
+    # Newton without the angular-gap step limit stops at saddles on these compressions
+    kw = dict(angular=AngularSpring(K=0.005), rotation="energy", cap=None, solver="newton",
+              newton=NewtonOptions(max_gap_closure=0.0))
     Fs = np.array([np.diag([0.98, 1.0]), np.diag([1.0, 0.98]), np.diag([0.98, 0.98])])
     m0 = NetworkRVE(net, leave_saddles=False, **kw)
     r0 = m0.evaluate(Kinematics(Fs), m0.initial_state(len(Fs)), Want(tangent=True))
@@ -302,7 +307,8 @@ def test_capped_factor_cache_gives_the_same_tangent(monkeypatch):
     a budget of one block per point some are dropped and those points are factorised afresh in
     condense: the same sensitivities as a fresh factorisation (tolerance as above)."""
     net = generated(80, seed=4)
-    rve = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", cap="macro")
+    rve = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", cap="macro",
+                     backend="numpy")         # the factor cache is the reference's
     F0 = np.diag([1.03, 0.99])
     r0 = rve.evaluate(Kinematics(F0[None]), rve.initial_state(1), Want(tangent=True))
     n = 10

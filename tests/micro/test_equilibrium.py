@@ -14,22 +14,18 @@ from _networks import chain, generated, lattice
 TIGHT = NewtonOptions(rtol=1e-12)
 
 
-def _dense_K(topo, K_loc):
-    rows = np.concatenate([np.repeat(topo.seg_dofs, 4, axis=1).ravel(), np.repeat(topo.tri_dofs, 6, axis=1).ravel()])
-    cols = np.concatenate([np.tile(topo.seg_dofs, (1, 4)).ravel(), np.tile(topo.tri_dofs, (1, 6)).ravel()])
-    return sp.coo_matrix((K_loc, (rows, cols)), shape=(topo.ndof, topo.ndof)).toarray()
-
-
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
 @pytest.mark.parametrize("rotation", ["chord", "energy"])
-def test_jacobian_matches_finite_differences(rotation):
+def test_jacobian_matches_finite_differences(rotation, backend):
     net = generated(40, seed=5)
     topo = NetworkTopology(net, rotation)
-    mech = NetworkMechanics(topo, ExponentialLaw(), AngularSpring(K=0.3, theta_barrier=0.2))
+    mech = NetworkMechanics(topo, ExponentialLaw(), AngularSpring(K=0.3, theta_barrier=0.2),
+                            backend=backend)
     rng = np.random.default_rng(0)
     x = net.nodes[None] + 0.004 * rng.standard_normal((1, net.n_nodes, 2))
     cap = np.array([1.02])                                  # some segments beyond the cap
     ev = mech.evaluate(x, cap)
-    K = _dense_K(topo, ev["K_loc"][0])
+    K = topo.dense_K(ev["K"][0])
     h = 1e-7
     Kfd = np.empty_like(K)
     for j in range(topo.ndof):
@@ -171,10 +167,14 @@ def test_hard_case_strong_compression_energy_model_passes_folds(solver):
     """Compression to 30 % of a 100-fibril network (energy model): beyond ~18 % residual-based
     Newton stalls at folds of the equilibrium path (it did, before minimize_energy); the energy
     minimisation fall-back must carry every step to a converged, stable (buckled) state. With
-    the descent as the first solve (the default for the energy model) no fall-back is needed."""
+    the descent as the first solve (the default for the energy model) no fall-back is needed.
+    Newton runs without the angular-gap step limit here: with it, Newton does not stall at
+    these folds but may stop at saddles (reported unstable, not repaired without
+    ``leave_saddles``), and the fall-back is what this test is about."""
     net = generated(100, seed=8)
+    opts = NewtonOptions(max_gap_closure=0.0) if solver == "newton" else NewtonOptions()
     m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="energy", max_substeps=1,
-                   solver=solver)
+                   solver=solver, newton=opts)
     rs = _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
     _assert_reported(rs)
     assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]

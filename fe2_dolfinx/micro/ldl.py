@@ -1,0 +1,352 @@
+"""Batched sparse LDLᵀ (and LDU) of many matrices that share one sparsity pattern (numba).
+
+Every Gauss point of a region carries the same network, so every point's K_ii has the same
+pattern. The symbolic work is done once per topology (:class:`Symbolic`: the fill-reducing order,
+the elimination tree, the pattern of L and the exact schedule of the up-looking numeric
+factorisation, as in QDLDL); then the numeric factorisation runs for a batch of points at once
+with the data laid out (entry, point), so that the innermost loop runs over points and
+vectorises.
+
+* Symmetric matrices (energy-based models): ``P A Pᵀ = L D Lᵀ`` with diagonal pivots in the
+  fill-reducing order (no pivoting, as the reference's SuperLU with threshold 0). The number of
+  negative entries of D is the number of negative eigenvalues (Sylvester's law of inertia): the
+  stability verdict comes with the factorisation.
+* Non-symmetric matrices with a symmetric pattern (the chord model, eq. 16): ``P A Pᵀ = L D U``
+  with unit triangular L and U of transposed patterns, by the same schedule, without pivoting.
+  The chord model's Jacobian is the segments' symmetric positive stiffness plus small angular
+  terms, so diagonal pivots are what the reference's SuperLU (threshold 0.01) takes too; a zero
+  pivot marks the point singular (the solver then shifts its diagonal), and a point whose pivots
+  lose accuracy shows up as a residual that does not fall (rejected steps), as with any solver.
+
+A singular point (an exactly zero pivot) is reported per point; it does not stop the others.
+
+Import through :mod:`.backend` (which sets numba's cache folder first).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["Symbolic", "BatchedLDL"]
+
+#: below this many points in a batch the loops over a column's entries run innermost (the
+#: vectorised loops over points cost a call per entry, too much for a few points; measured)
+FEW_LANES = 8
+
+
+@njit(cache=True)
+def _symbolic(n, up_ptr, up_idx):
+    """Elimination tree, column counts and the numeric schedule of the up-looking LDLᵀ.
+
+    Args:
+        up_ptr, up_idx: strictly upper part of the (permuted, symmetric-pattern) matrix in CSC:
+            the rows i < k of column k.
+
+    Returns:
+        (Lp, Li, sched_ptr, sched_col, sched_slot): L's column pointers and row indices; for
+        row k, the columns c it updates, in processing order, and the slot of entry (k, c).
+    """
+    etree = np.full(n, -1, np.int64)
+    lnz = np.zeros(n, np.int64)
+    work = np.full(n, -1, np.int64)
+    for j in range(n):
+        work[j] = j
+        for e in range(up_ptr[j], up_ptr[j + 1]):
+            i = up_idx[e]
+            while work[i] != j:
+                if etree[i] == -1:
+                    etree[i] = j
+                lnz[i] += 1
+                work[i] = j
+                i = etree[i]
+    Lp = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        Lp[i + 1] = Lp[i] + lnz[i]
+    nnz = Lp[n]
+    Li = np.empty(nnz, np.int64)
+    nxt = Lp[:n].copy()
+    sched_ptr = np.zeros(n + 1, np.int64)
+    sched_col = np.empty(nnz, np.int64)
+    sched_slot = np.empty(nnz, np.int64)
+    mark = np.full(n, -1, np.int64)
+    buf = np.empty(n, np.int64)
+    yidx = np.empty(n, np.int64)
+    s = 0
+    for k in range(n):
+        ny = 0
+        for e in range(up_ptr[k], up_ptr[k + 1]):
+            i = up_idx[e]
+            if mark[i] == k:
+                continue
+            mark[i] = k
+            buf[0] = i
+            ne = 1
+            i = etree[i]
+            while i != -1 and i < k:
+                if mark[i] == k:
+                    break
+                mark[i] = k
+                buf[ne] = i
+                ne += 1
+                i = etree[i]
+            while ne > 0:
+                ne -= 1
+                yidx[ny] = buf[ne]
+                ny += 1
+        for t in range(ny - 1, -1, -1):
+            c = yidx[t]
+            slot = nxt[c]
+            nxt[c] += 1
+            Li[slot] = k
+            sched_col[s] = c
+            sched_slot[s] = slot
+            s += 1
+        sched_ptr[k + 1] = s
+    return Lp, Li, sched_ptr, sched_col, sched_slot
+
+
+class Symbolic:
+    """The symbolic analysis of one pattern, shared by every point (built once per topology).
+
+    Args:
+        q: (n,) fill-reducing order: position k of the permuted matrix holds original index q[k].
+        indptr, indices: CSR pattern of the permuted matrix (symmetric pattern, diagonal present).
+        data_map: (nnz,) for each entry of the permuted CSR, its position in the caller's data
+            array (the original block's data order).
+    """
+
+    def __init__(self, q, indptr, indices, data_map):
+        n = len(q)
+        self.n = n
+        self.q = np.ascontiguousarray(q, np.int64)
+        indptr = np.asarray(indptr, np.int64)
+        indices = np.asarray(indices, np.int64)
+        data_map = np.asarray(data_map, np.int64)
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        # position of (r, c) in the permuted CSR
+        key = rows * n + indices
+        order = np.argsort(key, kind="stable")
+        skey = key[order]
+
+        def pos(r, c):
+            k = np.searchsorted(skey, r * n + c)
+            if np.any(k >= len(skey)) or np.any(skey[np.minimum(k, len(skey) - 1)] != r * n + c):
+                raise ValueError("Symbolic: the pattern is not symmetric or lacks its diagonal")
+            return order[k]
+
+        up = indices < rows                          # (r, c) with c < r: upper entry (c, r)
+        col_k = rows[up]                              # column k of the upper part
+        row_i = indices[up]                           # its row i < k
+        o = np.lexsort((row_i, col_k))
+        col_k, row_i = col_k[o], row_i[o]
+        self.up_ptr = np.searchsorted(col_k, np.arange(n + 1)).astype(np.int64)
+        self.up_idx = row_i.astype(np.int64)
+        self.pos_up = data_map[pos(row_i, col_k)]    # A[i, k], i < k
+        self.pos_lo = data_map[pos(col_k, row_i)]    # A[k, i]
+        self.pos_diag = data_map[pos(np.arange(n), np.arange(n))]
+        (self.Lp, self.Li, self.sched_ptr, self.sched_col,
+         self.sched_slot) = _symbolic(n, self.up_ptr, self.up_idx)
+
+    @property
+    def nnz_L(self) -> int:
+        """Entries of L below the diagonal."""
+        return int(self.Lp[-1])
+
+
+@njit(cache=True, fastmath={"contract"})
+def _axpy(y, a, x):
+    """y -= a * x (1-D, same length). A function of its own: numba then passes the three rows
+    as separate arrays and LLVM vectorises the loop (inline, the rows of one 2-D array are
+    not, measured)."""
+    for p in range(y.shape[0]):
+        y[p] -= a[p] * x[p]
+
+
+@njit(cache=True, fastmath={"contract"})
+def _pivot_update(symmetric, zc, wc, dinv, lx, ux, dk):
+    """Entry (k, c) of L (and U) from the eliminated rows zc (wc), and its update of D_k."""
+    if symmetric:
+        for p in range(zc.shape[0]):
+            v = zc[p] * dinv[p]
+            lx[p] = v
+            dk[p] -= zc[p] * v
+            zc[p] = 0.0
+    else:
+        for p in range(zc.shape[0]):
+            u = zc[p] * dinv[p]
+            ux[p] = u
+            lx[p] = wc[p] * dinv[p]
+            dk[p] -= wc[p] * u
+            zc[p] = 0.0
+            wc[p] = 0.0
+
+
+@njit(cache=True)
+def _numeric(vals, off, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sched_col,
+             sched_slot, symmetric, Lx, Ux, D, Dinv, singular):
+    """Numeric LDLᵀ / LDU of every point: vals (npts, ·) point-major data (entries at
+    ``off + pos_*``); Lx, Ux (nnz_L, npts), D, Dinv (n, npts), singular (npts,) outputs."""
+    n = D.shape[0]
+    npts = D.shape[1]
+    z = np.zeros((n, npts))
+    w = np.zeros((n, npts)) if not symmetric else z
+    for p in range(npts):
+        singular[p] = False
+    for k in range(n):
+        for e in range(up_ptr[k], up_ptr[k + 1]):
+            i = up_idx[e]
+            a = off + pos_up[e]
+            for p in range(npts):
+                z[i, p] = vals[p, a]
+            if not symmetric:
+                b = off + pos_lo[e]
+                for p in range(npts):
+                    w[i, p] = vals[p, b]
+        dk = off + pos_diag[k]
+        for p in range(npts):
+            D[k, p] = vals[p, dk]
+        for s in range(sched_ptr[k], sched_ptr[k + 1]):
+            c = sched_col[s]
+            slot = sched_slot[s]
+            if npts >= FEW_LANES:
+                zc = z[c]
+                for j in range(Lp[c], slot):
+                    _axpy(z[Li[j]], Lx[j], zc)
+                if not symmetric:
+                    wc = w[c]
+                    for j in range(Lp[c], slot):
+                        _axpy(w[Li[j]], Ux[j], wc)
+                _pivot_update(symmetric, zc, w[c], Dinv[c], Lx[slot], Ux[slot], D[k])
+            else:       # few points: the loop over the column's entries innermost
+                for p in range(npts):
+                    zp = z[c, p]
+                    for j in range(Lp[c], slot):
+                        z[Li[j], p] -= Lx[j, p] * zp
+                    if symmetric:
+                        v = zp * Dinv[c, p]
+                        Lx[slot, p] = v
+                        D[k, p] -= zp * v
+                    else:
+                        wp = w[c, p]
+                        for j in range(Lp[c], slot):
+                            w[Li[j], p] -= Ux[j, p] * wp
+                        u = zp * Dinv[c, p]
+                        Ux[slot, p] = u
+                        Lx[slot, p] = wp * Dinv[c, p]
+                        D[k, p] -= wp * u
+                        w[c, p] = 0.0
+                    z[c, p] = 0.0
+        for p in range(npts):
+            d = D[k, p]
+            if d == 0.0:
+                singular[p] = True
+                Dinv[k, p] = 0.0
+            else:
+                Dinv[k, p] = 1.0 / d
+
+
+@njit(cache=True)
+def _solve(q, Lp, Li, Lx, Ux, Dinv, rhs, out):
+    """Solve for every point of the factorisation: rhs, out (k, n, m) in the original
+    (unpermuted) order; Lx, Ux (nnz_L, k), Dinv (n, k)."""
+    n = Dinv.shape[0]
+    k = rhs.shape[0]
+    m = rhs.shape[2]
+    y = np.empty((n, m, k))
+    for i in range(n):
+        qi = q[i]
+        for p in range(k):
+            for r in range(m):
+                y[i, r, p] = rhs[p, qi, r]
+    few = k < FEW_LANES
+    for c in range(n):
+        if few:
+            for r in range(m):
+                for p in range(k):
+                    yc = y[c, r, p]
+                    for j in range(Lp[c], Lp[c + 1]):
+                        y[Li[j], r, p] -= Lx[j, p] * yc
+        else:
+            for j in range(Lp[c], Lp[c + 1]):
+                i = Li[j]
+                for r in range(m):
+                    _axpy(y[i, r], Lx[j], y[c, r])
+    for i in range(n):
+        for r in range(m):
+            for p in range(k):
+                y[i, r, p] *= Dinv[i, p]
+    for c in range(n - 1, -1, -1):
+        if few:
+            for r in range(m):
+                for p in range(k):
+                    acc = y[c, r, p]
+                    for j in range(Lp[c], Lp[c + 1]):
+                        acc -= Ux[j, p] * y[Li[j], r, p]
+                    y[c, r, p] = acc
+        else:
+            for j in range(Lp[c], Lp[c + 1]):
+                i = Li[j]
+                for r in range(m):
+                    _axpy(y[c, r], Ux[j], y[i, r])
+    for i in range(n):
+        qi = q[i]
+        for p in range(k):
+            for r in range(m):
+                out[p, qi, r] = y[i, r, p]
+
+
+class BatchedLDL:
+    """The factorisations of many points' matrices of one pattern (see the module docstring).
+
+    Args:
+        sym: the shared :class:`Symbolic` analysis.
+        vals: (npts, ·) point-major data; the matrix entries sit at ``offset + data_map``.
+        offset: where the block's data start in each row of ``vals``.
+        symmetric: LDLᵀ (True) or LDU (False).
+
+    Attributes:
+        singular: (npts,) bool, an exactly zero pivot (the factorisation of that point is void).
+    """
+
+    def __init__(self, sym: Symbolic, vals: np.ndarray, offset: int = 0, symmetric: bool = True):
+        npts = vals.shape[0]
+        self.sym, self.n, self.npts, self.symmetric = sym, sym.n, npts, bool(symmetric)
+        nnz = sym.nnz_L
+        self.Lx = np.empty((nnz, npts))
+        self.Ux = self.Lx if symmetric else np.empty((nnz, npts))
+        self.D = np.empty((sym.n, npts))
+        self.Dinv = np.empty((sym.n, npts))
+        self.singular = np.zeros(npts, np.bool_)
+        if npts and sym.n:
+            _numeric(np.ascontiguousarray(vals), int(offset), sym.up_ptr, sym.up_idx, sym.pos_up,
+                     sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li, sym.sched_ptr, sym.sched_col,
+                     sym.sched_slot, self.symmetric, self.Lx, self.Ux, self.D, self.Dinv,
+                     self.singular)
+
+    def solve(self, rhs: np.ndarray, lanes=None) -> np.ndarray:
+        """Solve A x = rhs for the points ``lanes`` (default all): rhs (k, n) or (k, n, m)."""
+        shape = rhs.shape
+        if lanes is None or (len(lanes) == self.npts and np.array_equal(lanes, np.arange(self.npts))):
+            lanes = slice(None)
+            Lx, Ux, Dinv = self.Lx, self.Ux, self.Dinv
+        else:       # a subset: its columns copied (cheaper than the solve itself)
+            lanes = np.asarray(lanes, np.int64)
+            Lx = np.ascontiguousarray(self.Lx[:, lanes])
+            Ux = Lx if self.symmetric else np.ascontiguousarray(self.Ux[:, lanes])
+            Dinv = np.ascontiguousarray(self.Dinv[:, lanes])
+        k = Dinv.shape[1]
+        r = np.ascontiguousarray(rhs.reshape(k, self.n, -1), dtype=np.float64)
+        out = np.empty_like(r)
+        if self.n and k:
+            _solve(self.sym.q, self.sym.Lp, self.sym.Li, Lx, Ux, Dinv, r, out)
+        out[self.singular[lanes]] = np.nan
+        return out.reshape(shape)
+
+    def negative_pivots(self) -> np.ndarray:
+        """(npts,) negative entries of D: the negative eigenvalues of each symmetric matrix
+        (−1 for a singular point or a non-symmetric factorisation, where it means nothing)."""
+        if not self.symmetric:
+            return np.full(self.npts, -1)
+        neg = np.sum(self.D < 0, axis=0).astype(int)
+        neg[self.singular | ~np.all(np.isfinite(self.D), axis=0)] = -1
+        return neg

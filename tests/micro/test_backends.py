@@ -1,0 +1,288 @@
+"""The compiled (numba) micro engine against the numpy reference: the same answers.
+
+Tolerances (relative to the largest entry of the compared array):
+
+* assembly (forces g, stiffness K, segment forces, angles): the compiled kernels do the same
+  floating-point operations in the same summation order as the reference's sparse sums, so
+  they agree to a few ulps: 1e-13.
+* equilibria (P, Q) and iteration counts: both backends take the same Newton steps; their
+  linear solves differ only by round-off (SuperLU against the batched LDLᵀ, ~ε κ(K_ii) of each
+  step, κ ≈ 4e7 at 500 fibrils), and the final steps are tiny, so the converged states agree
+  far below the Newton tolerance (seen: P to 2e-13): 1e-11. Iteration counts and the
+  converged / stable verdicts must be identical.
+* tangents: the reference refines its last Newton factorisation to REFINE_TOL = 1e-10 per
+  column (``equilibrium.REFINE_TOL``); the compiled backend factorises afresh at the solution:
+  they agree to that tolerance, 2e-10 (seen: 4e-12).
+"""
+import logging
+
+import numpy as np
+import pytest
+
+from fe2_dolfinx.micro import backend as B
+from fe2_dolfinx.micro.clean import clean_network
+from fe2_dolfinx.micro.conformance import check_micro_model
+from fe2_dolfinx.micro.equilibrium import NetworkMechanics, NetworkTopology
+from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw, LinearLaw
+from fe2_dolfinx.micro.network import load_network
+from fe2_dolfinx.micro.protocol import Kinematics, Want
+from fe2_dolfinx.micro.rve import NetworkRVE
+
+from _networks import chain, generated, lattice
+
+pytestmark = pytest.mark.skipif(not B.numba_available(), reason="numba not importable")
+
+ASSEMBLY_RTOL = 1e-13
+STATE_RTOL = 1e-11
+TANGENT_RTOL = 2e-10
+
+
+def _rel(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    scale = np.max(np.abs(a), initial=0.0)
+    return float(np.max(np.abs(a - b), initial=0.0) / (scale if scale > 0 else 1.0))
+
+
+def _pair(net, **kw):
+    return {b: NetworkRVE(net, backend=b, **kw) for b in ("numpy", "numba")}
+
+
+def _perturbed(net, n, scale, seed, F=None):
+    rng = np.random.default_rng(seed)
+    X = net.nodes if F is None else 0.5 + (net.nodes - 0.5) @ np.asarray(F).T
+    return X[None] + scale * rng.standard_normal((n,) + net.nodes.shape)
+
+
+NETWORKS = {
+    "generated-100": lambda: generated(100, seed=7),
+    "scene2-like-150": lambda: generated(150, 0.3, 88.0, seed=1),
+    "lattice-6": lambda: lattice(6),
+    "chain-4": lambda: chain(4),
+}
+
+
+@pytest.mark.parametrize("rotation", ["energy", "chord", "none"])
+@pytest.mark.parametrize("name", sorted(NETWORKS))
+def test_assembly_is_the_reference(name, rotation):
+    net = NETWORKS[name]()
+    topo = NetworkTopology(net, rotation)
+    ang = AngularSpring(K=0.3, theta_barrier=0.2)   # a wide barrier: some pairs inside it
+    mechs = {b: NetworkMechanics(topo, ExponentialLaw(), None if rotation == "none" else ang,
+                                 backend=b) for b in ("numpy", "numba")}
+    assert mechs["numba"].compiled and not mechs["numpy"].compiled
+    x = _perturbed(net, 5, 3e-4, seed=1, F=np.diag([1.04, 0.98]))
+    cap = np.array([1.02, 1.05, np.inf, 1.2, 1.01])          # some segments beyond the cap
+    for need_K in (True, False):
+        ref = mechs["numpy"].evaluate(x, cap, need_K=need_K)
+        got = mechs["numba"].evaluate(x, cap, need_K=need_K)
+        assert np.array_equal(ref["valid"], got["valid"])
+        ok = ref["valid"]
+        assert ok.sum() >= 3
+        for k in ("g", "T", "theta"):
+            assert _rel(ref[k][ok], got[k][ok]) <= ASSEMBLY_RTOL, k
+        assert np.all(np.isnan(got["g"][~ok]))
+        if name == "generated-100" and rotation != "none":      # the barrier is exercised
+            assert np.sum(ref["theta"] < mechs["numpy"]._theta_b) >= 2
+        if need_K:
+            assert _rel(ref["K"][ok], got["K"][ok]) <= ASSEMBLY_RTOL
+
+
+def test_linear_law_and_no_cap_compile_too():
+    net = lattice(5)
+    topo = NetworkTopology(net, "energy")
+    mechs = {b: NetworkMechanics(topo, LinearLaw(k=3.0), AngularSpring(K=0.1), backend=b)
+             for b in ("numpy", "numba")}
+    assert mechs["numba"].compiled
+    x = _perturbed(net, 3, 0.01, seed=2)
+    ref, got = (mechs[b].evaluate(x, None) for b in ("numpy", "numba"))
+    assert _rel(ref["g"], got["g"]) <= ASSEMBLY_RTOL and _rel(ref["K"], got["K"]) <= ASSEMBLY_RTOL
+
+
+def test_a_law_that_is_not_compiled_runs_on_the_reference():
+    """A user's own law object: the compiled kernels do not know it; the reference runs it."""
+    class Cubic:
+        force_scale = 1.0
+
+        def force(self, lam, cap=None):
+            lam = np.asarray(lam, float)
+            return (lam - 1.0) ** 3 + (lam - 1.0), 3 * (lam - 1.0) ** 2 + 1.0
+
+    m = NetworkRVE(chain(3), law=Cubic(), backend="numba")
+    assert m.backend == "numpy"
+    r = m.evaluate(Kinematics(np.diag([1.1, 1.0])[None]), m.initial_state(1), Want())
+    assert r.converged.all()
+
+
+def _factor_pair(net, rotation, x):
+    topo = NetworkTopology(net, rotation)
+    mechs = {b: NetworkMechanics(topo, ExponentialLaw(), AngularSpring(K=0.01), backend=b)
+             for b in ("numpy", "numba")}
+    ev = mechs["numpy"].evaluate(x, None)
+    assert ev["valid"].all()            # no segment past its neighbour: a finite stiffness
+    K = ev["K"][:, topo.kslice("ii")]
+    return topo, mechs, np.ascontiguousarray(K)
+
+
+@pytest.mark.parametrize("rotation", ["energy", "chord"])
+def test_batched_factorisation_solves_and_counts_inertia(rotation):
+    """Compiled LDLᵀ (LDU for the chord model) against dense algebra: the solution of 1 and of
+    several right-hand sides, and the inertia (negative eigenvalues) of each point, including
+    points in compression (indefinite K_ii) and for 1, few and many points per batch."""
+    net = generated(60, seed=2)
+    rng = np.random.default_rng(3)
+    for n, F in ((1, np.diag([1.03, 1.0])), (5, np.diag([0.97, 0.99])), (12, np.diag([1.02, 0.98]))):
+        x = _perturbed(net, n, 3e-4, seed=n, F=F)
+        topo, mechs, K = _factor_pair(net, rotation, x)
+        lu = mechs["numba"].factorize(K.copy())
+        assert not lu.singular.any()
+        rhs = rng.standard_normal((n, topo.nf, 3))
+        X = lu.solve(rhs)
+        X1 = lu.solve(rhs[:, :, 0])
+        for p in range(n):
+            # backward error |A x - b| / (|A| |x| + |b|): a few ulps times the fill for a stable
+            # factorisation, whatever the conditioning (K = 0.01: soft, κ up to ~1e10)
+            A = topo.block_matrix("ii", K[p]).toarray()
+            nA = np.abs(A).sum(axis=1).max()
+            for Xp, bp in ((X[p], rhs[p]), (X1[p][:, None], rhs[p][:, :1])):
+                r = np.abs(A @ Xp - bp).max() / (nA * np.abs(Xp).max() + np.abs(bp).max())
+                assert r <= 1e-13, (p, r)
+            assert np.array_equal(np.isfinite(X[p]), np.ones_like(X[p], bool))
+        if rotation == "energy":
+            neg = lu.negative_pivots()
+            expect = [int(np.sum(np.linalg.eigvalsh(topo.block_matrix("ii", K[p]).toarray()) < 0))
+                      for p in range(n)]
+            assert neg.tolist() == expect
+        else:
+            assert np.all(lu.negative_pivots() == -1)      # no inertia for the chord model
+        # a subset of points solved alone gives the same as in the batch (to round-off: few
+        # points take the scalar loops, many the vectorised ones)
+        sub = np.arange(n)[::2]
+        assert _rel(X[sub], lu.solve(rhs[sub], sub)) <= 1e-12
+
+
+def test_a_singular_point_marks_only_itself():
+    """An exactly singular matrix in the batch (a zero row and column) is reported for that
+    point alone; the others are solved as if it were absent, in both backends."""
+    net = generated(60, seed=2)
+    x = _perturbed(net, 3, 3e-4, seed=1, F=np.diag([1.03, 1.0]))
+    topo, mechs, K = _factor_pair(net, "energy", x)
+    b = topo.blocks["ii"]
+    rows = np.repeat(np.arange(topo.nf), np.diff(b["indptr"]))
+    K[1, (rows == 5) | (b["indices"] == 5)] = 0.0             # row and column 5 of point 1
+    rhs = np.random.default_rng(0).standard_normal((3, topo.nf))
+    for b, mech in mechs.items():
+        lu = mech.factorize(K.copy())
+        assert lu.singular.tolist() == [False, True, False], b
+        X = lu.solve(rhs)
+        assert np.all(np.isnan(X[1])) and np.all(np.isfinite(X[[0, 2]])), b
+        alone = mech.factorize(K[[0, 2]].copy()).solve(rhs[[0, 2]])
+        assert _rel(alone, X[[0, 2]]) <= 1e-12, b
+
+
+def _compare_responses(ref, got, tangents=True):
+    assert np.array_equal(ref.converged, got.converged)
+    assert np.array_equal(ref.iterations, got.iterations)
+    ok = ref.converged
+    assert _rel(ref.P[ok], got.P[ok]) <= STATE_RTOL
+    if ref.Q is not None:
+        assert _rel(ref.Q[ok], got.Q[ok]) <= STATE_RTOL
+    if ref.stable is not None:
+        assert np.array_equal(ref.stable[ok], got.stable[ok])
+    if tangents:
+        for k in ("dPdF", "dQdF", "dPdH", "dQdH"):
+            a, b = getattr(ref, k), getattr(got, k)
+            if a is not None:
+                assert _rel(a[ok], b[ok]) <= TANGENT_RTOL, k
+
+
+@pytest.mark.parametrize("rotation", ["energy", "chord"])
+def test_warm_batched_step_with_H_and_Q_is_the_reference(rotation):
+    """Scene 2's drive on a 150-fibril micromesh (κ = 0.3 about 88°, K = 0.005, l = 0.1): cold
+    solve, then a warm batch of 12 points near it with H, Q and 12-column tangents."""
+    net = generated(150, 0.3, 88.0, seed=1)
+    ms = _pair(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=0.005),
+               rotation=rotation, cap="macro", averaging_length=0.1)
+    F0 = np.array([[1.05, 0.0], [0.0, 0.99]])
+    H0 = np.zeros((1, 2, 2, 2))
+    H0[0, 0, 0, 1] = H0[0, 0, 1, 0] = 0.05
+    want = Want(tangent=True, Q=True)
+    out = {}
+    for b, m in ms.items():
+        r0 = m.evaluate(Kinematics(F0[None], H0), m.initial_state(1), want)
+        n = 12
+        F = F0[None] + np.random.default_rng(1).uniform(-2e-3, 2e-3, (n, 2, 2))
+        H = np.repeat(H0, n, axis=0)
+        out[b] = (r0, m.evaluate(Kinematics(F, H), r0.state.take(np.zeros(n, int)), want))
+    for ref, got in zip(out["numpy"], out["numba"]):
+        assert ref.converged.all()
+        _compare_responses(ref, got)
+
+
+@pytest.mark.parametrize("case", ["compression", "extension", "shear"])
+def test_hard_load_paths_are_the_reference(case):
+    """Load paths of the hard-case suite (energy model, descent solver with its fall-backs):
+    uniaxial compression to 21 % (buckling), 50 % extension, simple shear of 0.5."""
+    net = generated(100, seed=8)
+    ms = _pair(net, angular=AngularSpring(K=0.05), rotation="energy")
+    if case == "compression":
+        Fs = [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.21, 4)]
+    elif case == "extension":
+        Fs = [np.diag([1 + e, 1.0]) for e in np.linspace(0.1, 0.5, 4)]
+    else:
+        Fs = [np.array([[1.0, g], [0.0, 1.0]]) for g in np.linspace(0.1, 0.5, 4)]
+    states = {b: m.initial_state(1) for b, m in ms.items()}
+    for F in Fs:
+        rs = {}
+        for b, m in ms.items():
+            rs[b] = m.evaluate(Kinematics(F[None]), states[b], Want(tangent=True))
+            states[b] = rs[b].state
+        _compare_responses(rs["numpy"], rs["numba"])
+
+
+def test_real_networks_are_the_reference(shared_networks_dir):
+    """The traced gel networks and the MuMFiM network (short segments, floppy chains,
+    high-degree nodes, overlapping segments), strip-biaxial to 3 % and sheared."""
+    files = sorted(shared_networks_dir.glob("*.npz"))
+    assert files
+    for f in files:
+        net, _ = clean_network(load_network(f))
+        if net.n_nodes > 1200:          # the polyline traces: covered by the suite, slow here
+            continue
+        ms = _pair(net, angular=AngularSpring(K=0.1), rotation="energy", max_substeps=2)
+        F = np.array([np.diag([1.03, 1.0]), [[1.0, 0.05], [0.0, 1.0]]])
+        rs = {b: m.evaluate(Kinematics(F), m.initial_state(2), Want(tangent=True))
+              for b, m in ms.items()}
+        _compare_responses(rs["numpy"], rs["numba"])
+
+
+@pytest.mark.parametrize("rotation", ["energy", "chord"])
+def test_conformance_of_the_compiled_backend(rotation):
+    net = generated(60, seed=3)
+    m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, averaging_length=0.2,
+                   backend="numba")
+    F = np.array([np.diag([1.04, 0.99]), [[1.02, 0.03], [0.01, 1.0]]])
+    H = np.zeros((2, 2, 2, 2))
+    H[:, 0, 0, 1] = H[:, 0, 1, 0] = 0.1
+    r = m.evaluate(Kinematics(F, H), m.initial_state(2), Want(tangent=False))
+    check_micro_model(m, Kinematics(F, H), r.state)
+
+
+def test_without_numba_the_reference_runs_and_says_so_once(monkeypatch, caplog):
+    monkeypatch.setitem(B._numba_state, "ok", False)
+    monkeypatch.setitem(B._numba_state, "error", "ImportError: no numba (test)")
+    monkeypatch.setitem(B._numba_state, "warned", False)
+    monkeypatch.delenv("FE2_MICRO_BACKEND", raising=False)
+    with caplog.at_level(logging.WARNING, logger="fe2_dolfinx.micro.backend"):
+        m1 = NetworkRVE(chain(3))
+        m2 = NetworkRVE(chain(3), backend="numba")
+    assert m1.backend == m2.backend == "numpy"
+    msgs = [r for r in caplog.records if "numba is not available" in r.getMessage()]
+    assert len(msgs) == 1 and "no numba (test)" in msgs[0].getMessage()
+
+
+def test_backend_names_are_checked(monkeypatch):
+    from fe2_dolfinx.errors import InputError
+    with pytest.raises(InputError, match="backend: expected one of"):
+        NetworkRVE(chain(3), backend="fortran")
+    monkeypatch.setenv("FE2_MICRO_BACKEND", "numpy")
+    assert NetworkRVE(chain(3)).backend == "numpy"
