@@ -1061,12 +1061,6 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 
-#: 3-point Gauss-Legendre rule on [0, 1]: the energy change along a step from the work of the
-#: internal forces, ΔE = α ∫₀¹ g(x + tαd)·d dt (exact for ΔE up to degree 5 in t)
-_GL_T = np.array([0.5 - np.sqrt(15.0) / 10.0, 0.5, 0.5 + np.sqrt(15.0) / 10.0])
-_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
-
-
 def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
                     max_iter: int = 300) -> EquilibriumResult:
@@ -1079,7 +1073,9 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     shift μ (×10 from 1e-8) for which the factorisation has no negative pivot (inertia, see
     ``docs/theory.md`` §6), so d is a descent direction; the step (trust limits as in
     ``opts``) is accepted by an Armijo test on the energy change, computed from the internal
-    forces by 3-point Gauss quadrature along the step (no energy function needed). μ is
+    forces by Simpson's rule along the step (no energy function needed: the forces at the
+    start, the mid-point and the end; the end's with the stiffness, needed there when the step
+    is accepted). μ is
     divided by 10 after full steps. It converges to a stable equilibrium (K_ii positive
     definite), e.g. the buckled state after a snap-through.
 
@@ -1164,28 +1160,32 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
             if len(idx) == 0:
                 break
             pts = active[idx]
-            dE = np.zeros(len(idx))
-            for tq, wq in zip(_GL_T, _GL_W):
-                xt = base[idx].copy()
-                xt[:, fd] += (tq * alpha[idx])[:, None] * dx[idx]
-                gt = mech.evaluate(xt.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
-                                   theta_ref=thr[pts])["g"]
-                dE += wq * alpha[idx] * np.einsum("pf,pf->p", gt[:, fd], dx[idx])
+            # the end of the step with its stiffness on the first trial (usually accepted: the
+            # stiffness is needed there), forces only after; the mid-point forces only
+            withK = ls == 0
+            trial = base[idx].copy()
+            trial[:, fd] += alpha[idx, None] * dx[idx]
+            mid = base[idx].copy()
+            mid[:, fd] += (0.5 * alpha[idx])[:, None] * dx[idx]
+            ev1 = mech.evaluate(trial.reshape(len(idx), -1, 2), capsel(pts), need_K=withK,
+                                theta_ref=thr[pts])
+            gm = mech.evaluate(mid.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
+                               theta_ref=thr[pts])["g"]
+            # Simpson's rule for ΔE = α ∫₀¹ g(x + tαd)·d dt (g at t = 0 is the slope's)
+            dE = alpha[idx] / 6.0 * (slope[idx] + 4.0 * np.einsum("pf,pf->p", gm[:, fd], dx[idx])
+                                     + np.einsum("pf,pf->p", ev1["g"][:, fd], dx[idx]))
             ok = np.isfinite(dE) & (dE <= 1e-4 * alpha[idx] * slope[idx])
             if np.any(ok):
                 sel = np.flatnonzero(ok)
-                trial = base[idx[sel]].copy()
-                trial[:, fd] += alpha[idx[sel], None] * dx[idx[sel]]
                 ps = pts[sel]
-                evn = mech.evaluate(trial.reshape(len(sel), -1, 2), capsel(ps), need_K=True,
-                                    theta_ref=thr[ps])
-                fine = np.all(np.isfinite(evn["g"]), axis=1)
-                acc, s2 = ps[fine], np.flatnonzero(fine)
-                xf[acc] = trial[s2]
-                g[acc], Kl[acc], T[acc] = evn["g"][s2], evn["K"][s2], evn["T"][s2]
-                thr[acc] = evn["theta"][s2]
-                res[acc] = _residual_norm(mech, evn["g"][s2], evn["T"][s2])
-                ok[sel[~fine]] = False
+                evn = {k: ev1[k][sel] for k in ("g", "T", "theta")}
+                evn["K"] = ev1["K"][sel] if withK else mech.evaluate(
+                    trial[sel].reshape(len(sel), -1, 2), capsel(ps), need_K=True,
+                    theta_ref=thr[ps])["K"]
+                xf[ps] = trial[sel]
+                g[ps], Kl[ps], T[ps] = evn["g"], evn["K"], evn["T"]
+                thr[ps] = evn["theta"]
+                res[ps] = _residual_norm(mech, evn["g"], evn["T"])
             pending[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
         rejected = active[pending | ~have]

@@ -54,7 +54,7 @@ def law_params(law, angular, rotation: str, barrier_K: float, chord_sign_width: 
     return np.array(lp + ap, dtype=np.float64)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _segment_law(kind, a, b, lb, bs, lam, lc):
     """(f, df/dλ) of the segment law at stretch λ with cap λc (inf: none)."""
     if kind == EXP:
@@ -73,7 +73,7 @@ def _segment_law(kind, a, b, lb, bs, lam, lc):
     return a * (lam - 1.0), a
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _barrier(th, tb, Kb):
     """Crossing-barrier moment and its derivative (energy K_b ln²(θ/θ_b), θ < θ_b)."""
     if tb > 0.0 and th < tb and Kb != 0.0:
@@ -83,7 +83,7 @@ def _barrier(th, tb, Kb):
     return 0.0, 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _energy_pair_K(Kp, gth, a0, a1, b0, b1, aa, bb, Me, dMe):
     """Add ``dMe ∇θ⊗∇θ + Me ∇∇θ`` of one angular pair to the local 6 × 6 matrix Kp."""
     for i in range(6):
@@ -100,17 +100,23 @@ def _energy_pair_K(Kp, gth, a0, a1, b0, b1, aa, bb, Me, dMe):
     hb01 = (-1.0 - 2.0 * Rb0 * b1 / bb) / bb
     hb10 = (1.0 - 2.0 * Rb1 * b0 / bb) / bb
     hb11 = (0.0 - 2.0 * Rb1 * b1 / bb) / bb
-    MA = ((Me * ha00, Me * ha01), (Me * ha10, Me * ha11))
-    MB = ((Me * hb00, Me * hb01), (Me * hb10, Me * hb11))
-    for i in range(2):
-        for j in range(2):
-            Kp[2 + i, 2 + j] += MA[i][j]
-            Kp[4 + i, 4 + j] += MB[i][j]
-            Kp[i, j] += MA[i][j] + MB[i][j]
-            Kp[i, 2 + j] -= MA[i][j]
-            Kp[2 + i, j] -= MA[i][j]
-            Kp[i, 4 + j] -= MB[i][j]
-            Kp[4 + i, j] -= MB[i][j]
+    _hess_blocks(Kp, 0, 0, Me * ha00, Me * hb00)
+    _hess_blocks(Kp, 0, 1, Me * ha01, Me * hb01)
+    _hess_blocks(Kp, 1, 0, Me * ha10, Me * hb10)
+    _hess_blocks(Kp, 1, 1, Me * ha11, Me * hb11)
+
+
+@njit(cache=True)
+def _hess_blocks(Kp, i, j, ma, mb):
+    """Entry (i, j) of M ∇∇θ's 2 × 2 blocks over (o, m, n): Me Haa at (m, m), Me Hbb at (n, n),
+    their sum at (o, o), minus each at (o, m), (m, o) and (o, n), (n, o)."""
+    Kp[2 + i, 2 + j] += ma
+    Kp[4 + i, 4 + j] += mb
+    Kp[i, j] += ma + mb
+    Kp[i, 2 + j] -= ma
+    Kp[2 + i, j] -= ma
+    Kp[i, 4 + j] -= mb
+    Kp[4 + i, j] -= mb
 
 
 @njit(cache=True)
@@ -135,6 +141,7 @@ def assemble(x, cap, theta_ref, seg, L0, tri, theta0, tb, degenerate, seg_dst, t
     akind = int(prm[5])
     Ksp, Kb, w = prm[6], prm[7], prm[8]
     Kp = np.empty((6, 6))
+    ks = np.empty(4)
     gth = np.empty(6)
     gl = np.empty(6)
     for p in range(n):
@@ -162,15 +169,15 @@ def assemble(x, cap, theta_ref, seg, L0, tri, theta0, tb, degenerate, seg_dst, t
                 c1 = df / L0[s]
                 c2 = f / es
                 e00, e01, e11 = e0 * e0, e0 * e1, e1 * e1
-                k00 = c1 * e00 + c2 * (1.0 - e00)
-                k01 = c1 * e01 + c2 * (0.0 - e01)
-                k11 = c1 * e11 + c2 * (1.0 - e11)
-                kk = ((k00, k01), (k01, k11))
+                ks[0] = c1 * e00 + c2 * (1.0 - e00)
+                ks[1] = c1 * e01 + c2 * (0.0 - e01)
+                ks[2] = ks[1]
+                ks[3] = c1 * e11 + c2 * (1.0 - e11)
                 for r in range(4):
                     for c in range(4):
                         pos = seg_dst[s, 4 * r + c]
                         if pos >= 0:
-                            v = kk[r % 2][c % 2]
+                            v = ks[2 * (r % 2) + c % 2]
                             if (r < 2) != (c < 2):
                                 v = -v
                             K[p, pos] += v
@@ -240,18 +247,18 @@ def assemble(x, cap, theta_ref, seg, L0, tri, theta0, tb, degenerate, seg_dst, t
                             for j in range(6):
                                 Kp[i, j] = 0.0
                         cf = gs * dM + dgs * M
-                        uu = (u0, u1)
-                        P00 = (1.0 - u0 * u0) / lch
-                        P01 = (0.0 - u0 * u1) / lch
-                        P11 = (1.0 - u1 * u1) / lch
-                        PP = ((P00, P01), (P01, P11))
+                        ks[0] = (1.0 - u0 * u0) / lch       # (I − c ⊗ c) / |chord|
+                        ks[1] = (0.0 - u0 * u1) / lch
+                        ks[2] = ks[1]
+                        ks[3] = (1.0 - u1 * u1) / lch
                         for r in range(2):
+                            ur = u0 if r == 0 else u1
                             for c in range(6):
-                                v = cf * uu[r] * gth[c]
+                                v = cf * ur * gth[c]
                                 if c >= 2 and c < 4:
-                                    v -= Bm * PP[r][c - 2]
+                                    v -= Bm * ks[2 * r + c - 2]
                                 elif c >= 4:
-                                    v += Bm * PP[r][c - 4]
+                                    v += Bm * ks[2 * r + c - 4]
                                 Kp[2 + r, c] = -v
                                 Kp[4 + r, c] = v
                     Mb, dMb = _barrier(th, tb[t], Kb)

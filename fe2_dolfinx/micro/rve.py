@@ -292,23 +292,75 @@ class NetworkRVE:
         return w, c
 
     def _q_weights_derivative(self, F, H, m):
+        """dw/dθ (n, n_b, m) and dc/dθ (n, 2, m) in closed form (``docs/theory.md`` §5).
+
+        With F⁻¹ = G, m_b = Gᵀ N_b, n_b = m_b / |m_b|, A_b = (H Y_b) G (A_kI = H_kJL Y_bL G_JI)
+        and s_b = (A_b + A_bᵀ) n_b, t_b = (s_b − n_b (n_b·s_b)) / |m_b|:
+
+            ∂w_b/∂F_ab = −l [m_a (G t)_b + (A_bᵀ n_b)_a (G n_b)_b]
+            ∂w_b/∂H_kJL = l n_bk (G n_b)_J Y_bL            ∂c_J/∂F_ab = −H_kJL G_La G_bk
+            ∂c_J/∂H_kML = δ_JM G_Lk
+
+        (the paper form: ∂w_b/∂F_ab = N_a N_b, ∂w_b/∂H_kJL = l N_k N_J Y_L, ∂c_J/∂H_kML =
+        δ_JM δ_Lk); the H derivatives symmetrised in their last two indices, as the protocol's.
+        :meth:`_q_weights_derivative_cs` (complex step) is the test oracle.
+        """
+        n = F.shape[0]
+        l, N, Y = self.averaging_length, self.N_b, self.Y_b
+        nb = len(N)
+        dw = np.zeros((n, nb, m))
+        dc = np.zeros((n, 2, m))
+        Hx = np.zeros((n, 2, 2, 2)) if H is None else H
+        if self.q_form == "paper":
+            dw[..., :4] = np.einsum("ba,bc->bac", N, N).reshape(1, nb, 4)
+            if m > 4:
+                dwH = l * np.einsum("bk,bJ,bL->bkJL", N, N, Y)
+                dcH = np.einsum("JM,Lk->JkML", np.eye(2), np.eye(2))
+        else:
+            det = F[:, 0, 0] * F[:, 1, 1] - F[:, 0, 1] * F[:, 1, 0]
+            G = np.stack([np.stack([F[:, 1, 1], -F[:, 0, 1]], -1),
+                          np.stack([-F[:, 1, 0], F[:, 0, 0]], -1)], 1) / det[:, None, None]
+            mv = np.einsum("pJi,bJ->pbi", G, N)                     # Gᵀ N
+            nrm = np.sqrt(np.einsum("pbi,pbi->pb", mv, mv))
+            nv = mv / nrm[..., None]
+            A = np.einsum("pkJL,bL,pJI->pbkI", Hx, Y, G)
+            s = np.einsum("pbkI,pbI->pbk", A, nv) + np.einsum("pbIk,pbI->pbk", A, nv)
+            t = (s - nv * np.einsum("pbi,pbi->pb", nv, s)[..., None]) / nrm[..., None]
+            Gn = np.einsum("pJI,pbI->pbJ", G, nv)
+            Gt = np.einsum("pJI,pbI->pbJ", G, t)
+            Atn = np.einsum("pbkI,pbk->pbI", A, nv)
+            dwF = -l * (np.einsum("pba,pbc->pbac", mv, Gt) + np.einsum("pba,pbc->pbac", Atn, Gn))
+            dw[..., :4] = dwF.reshape(n, nb, 4)
+            dc[..., :4] = -np.einsum("pkJL,pLa,pck->pJac", Hx, G, G).reshape(n, 2, 4)
+            if m > 4:
+                dwH = l * np.einsum("pbk,pbJ,bL->pbkJL", nv, Gn, Y)
+                dcH = np.einsum("JM,pLk->pJkML", np.eye(2), G)
+        if m > 4:
+            dwH = 0.5 * (dwH + np.swapaxes(dwH, -1, -2))
+            dcH = 0.5 * (dcH + np.swapaxes(dcH, -1, -2))
+            dw[..., 4:] = dwH.reshape(dwH.shape[:-3] + (8,))
+            dc[..., 4:] = dcH.reshape(dcH.shape[:-3] + (8,))
+        return dw, dc
+
+    def _q_weights_derivative_cs(self, F, H, m):
         """dw/dθ (n, n_b, m) and dc/dθ (n, 2, m) by complex-step differentiation (exact to
-        round-off: w and c are closed-form analytic functions of F and H)."""
+        round-off: w and c are closed-form analytic functions of F and H); the oracle of the
+        closed form above."""
         n = F.shape[0]
         h = 1e-30
-        dw = np.zeros((n, len(self.N_b), m))
-        dc = np.zeros((n, 2, m))
-        Fc = F.astype(complex)
-        Hc = None if H is None else H.astype(complex)
+        # all m perturbations in one batch of m·n points (one call instead of m)
+        Fc = np.repeat(F.astype(complex)[None], m, axis=0)                   # (m, n, 2, 2)
+        Hc = None if H is None else np.repeat(H.astype(complex)[None], m, axis=0)
         for j in range(m):
-            Fj, Hj = Fc.copy(), None if Hc is None else Hc.copy()
             if j < 4:
-                Fj[:, j // 2, j % 2] += 1j * h
+                Fc[j, :, j // 2, j % 2] += 1j * h
             else:
                 k, L, M = np.unravel_index(j - 4, (2, 2, 2))
-                Hj[:, k, L, M] += 1j * h
-            w, c = self._q_weights(Fj, Hj)
-            dw[..., j], dc[..., j] = w.imag / h, c.imag / h
+                Hc[j, :, k, L, M] += 1j * h
+        w, c = self._q_weights(Fc.reshape(m * n, 2, 2),
+                               None if Hc is None else Hc.reshape(m * n, 2, 2, 2))
+        dw = np.moveaxis(w.imag.reshape(m, n, -1) / h, 0, -1).copy()
+        dc = np.moveaxis(c.imag.reshape(m, n, 2) / h, 0, -1).copy()
         if m > 4:   # the protocol's H-derivatives are symmetrised in the last two indices
             for a in (dw, dc):
                 hh = a[..., 4:].reshape(a.shape[:-1] + (2, 2, 2))

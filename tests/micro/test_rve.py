@@ -228,3 +228,18 @@ def test_solver_option_is_checked():
     m = create_model("network", generate=dict(fibrils=60, seed=2), rotation="energy", K=0.01,
                      solver="minimize")
     assert m.solver == "minimize"
+
+
+@pytest.mark.parametrize("q_form", ["objective", "paper"])
+def test_closed_form_q_weight_derivatives_match_the_complex_step(q_form):
+    """dw/dθ and dc/dθ of Q's boundary weights in closed form against complex-step derivatives
+    (exact to round-off), with and without H, at general (sheared, compressed) F."""
+    m = NetworkRVE(generated(60, 0.3, 88.0, seed=1), averaging_length=0.1, q_form=q_form)
+    rng = np.random.default_rng(1)
+    F = np.array([[1.05, 0.1], [-0.05, 0.93]])[None] + rng.uniform(-0.1, 0.1, (5, 2, 2))
+    H = rng.uniform(-0.3, 0.3, (5, 2, 2, 2))
+    H = 0.5 * (H + H.transpose(0, 1, 3, 2))
+    for n_modes, HH in ((12, H), (4, H), (4, None)):
+        for a, b in zip(m._q_weights_derivative(F, HH, n_modes),
+                        m._q_weights_derivative_cs(F, HH, n_modes)):
+            assert np.max(np.abs(a - b)) <= 1e-13 * max(np.max(np.abs(b)), 1.0)
