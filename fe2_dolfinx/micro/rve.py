@@ -45,6 +45,8 @@ CENTER = np.array([0.5, 0.5])
 #: unit drive; larger means a (nearly) singular network, where the predictor is useless)
 Y_DTYPE = np.float16
 Y_MAX = 6e4
+#: default points per batch of each backend (see ``NetworkRVE.batch_size``)
+BATCH_SIZE = {"numpy": 64, "numba": 256}
 #: points per call of the energy-minimisation fall-back (memory bound)
 FALLBACK_CHUNK = 16
 #: ``leave_saddles``: size of the random push off a saddle (fraction of the mean segment
@@ -125,7 +127,11 @@ class NetworkRVE:
             change of H: measured on the tiny Case-3 wound scene, that poorer guess sends
             Newton to other (buckled) equilibria and into fall-backs (10× slower), so it is
             only for RVEs driven by F alone or where memory matters more.
-        batch_size: points evaluated together (bounds memory; see :meth:`evaluate`).
+        batch_size: points evaluated together (bounds memory; see :meth:`evaluate`); None
+            (default): ``BATCH_SIZE`` of the backend (64 for the reference, whose vectorised
+            assembly holds ~1 MB of local matrices per 500-fibril point; 256 for the compiled
+            one, ~1 MB per point in all, where a large batch keeps the long tail of points that
+            need many iterations vectorised in the factorisation).
         max_substeps: largest number of continuation substeps tried for a point that fails
             (2, 4, ... up to this; 1 disables).
         q_form: "objective" (derived, ``docs/theory.md`` §5; Q = 0 without H) or "paper"
@@ -175,7 +181,7 @@ class NetworkRVE:
     predictor_H: bool = True
     q_form: str = "objective"
     max_substeps: int = 8
-    batch_size: int = 64
+    batch_size: int | None = None
     leave_saddles: bool = False
     solver: str = "auto"
     backend: str = "auto"
@@ -204,6 +210,8 @@ class NetworkRVE:
                                      None if self.rotation == "none" else self.angular,
                                      backend=self.backend)
         self.backend = self.mech.backend
+        if self.batch_size is None:
+            self.batch_size = BATCH_SIZE[self.backend]
         X = self.network.nodes
         self.Y_b = X[self.topo.bnodes] - CENTER
         self.N_b = self.network.boundary_normals()
