@@ -45,6 +45,8 @@ CENTER = np.array([0.5, 0.5])
 #: unit drive; larger means a (nearly) singular network, where the predictor is useless)
 Y_DTYPE = np.float16
 Y_MAX = 6e4
+#: default points per batch of each backend (see ``NetworkRVE.batch_size``)
+BATCH_SIZE = {"numpy": 64, "numba": 256}
 #: points per call of the energy-minimisation fall-back (memory bound)
 FALLBACK_CHUNK = 16
 #: ``leave_saddles``: size of the random push off a saddle (fraction of the mean segment
@@ -125,7 +127,11 @@ class NetworkRVE:
             change of H: measured on the tiny Case-3 wound scene, that poorer guess sends
             Newton to other (buckled) equilibria and into fall-backs (10× slower), so it is
             only for RVEs driven by F alone or where memory matters more.
-        batch_size: points evaluated together (bounds memory; see :meth:`evaluate`).
+        batch_size: points evaluated together (bounds memory; see :meth:`evaluate`); None
+            (default): ``BATCH_SIZE`` of the backend (64 for the reference, whose vectorised
+            assembly holds ~1 MB of local matrices per 500-fibril point; 256 for the compiled
+            one, ~1 MB per point in all, where a large batch keeps the long tail of points that
+            need many iterations vectorised in the factorisation).
         max_substeps: largest number of continuation substeps tried for a point that fails
             (2, 4, ... up to this; 1 disables).
         q_form: "objective" (derived, ``docs/theory.md`` §5; Q = 0 without H) or "paper"
@@ -158,6 +164,9 @@ class NetworkRVE:
             instead of 87 / 126 (scene 3 / scene 2; 2-2.6× less CPU), scene 2's 20 points in the
             same equilibria (P to 5e-11), 4 of scene 3's 25 in others (P ≤ 0.44 %), where
             Newton had stopped at a saddle or another branch.
+        backend: the engine's implementation: ``"numba"`` (compiled), ``"numpy"`` (the
+            reference) or ``"auto"`` (default: numba where it imports; see
+            :mod:`~.backend`). The resolved name is what the model holds.
     """
 
     network: Network
@@ -172,9 +181,10 @@ class NetworkRVE:
     predictor_H: bool = True
     q_form: str = "objective"
     max_substeps: int = 8
-    batch_size: int = 64
+    batch_size: int | None = None
     leave_saddles: bool = False
     solver: str = "auto"
+    backend: str = "auto"
     name: str = "network"
 
     supports_Q = True
@@ -197,7 +207,11 @@ class NetworkRVE:
             raise InputError(f"cap: expected 'macro', a stretch > 1, or None, got {self.cap!r}")
         self.topo = NetworkTopology(self.network, self.rotation)
         self.mech = NetworkMechanics(self.topo, self.law,
-                                     None if self.rotation == "none" else self.angular)
+                                     None if self.rotation == "none" else self.angular,
+                                     backend=self.backend)
+        self.backend = self.mech.backend
+        if self.batch_size is None:
+            self.batch_size = BATCH_SIZE[self.backend]
         X = self.network.nodes
         self.Y_b = X[self.topo.bnodes] - CENTER
         self.N_b = self.network.boundary_normals()
@@ -286,23 +300,75 @@ class NetworkRVE:
         return w, c
 
     def _q_weights_derivative(self, F, H, m):
+        """dw/dθ (n, n_b, m) and dc/dθ (n, 2, m) in closed form (``docs/theory.md`` §5).
+
+        With F⁻¹ = G, m_b = Gᵀ N_b, n_b = m_b / |m_b|, A_b = (H Y_b) G (A_kI = H_kJL Y_bL G_JI)
+        and s_b = (A_b + A_bᵀ) n_b, t_b = (s_b − n_b (n_b·s_b)) / |m_b|:
+
+            ∂w_b/∂F_ab = −l [m_a (G t)_b + (A_bᵀ n_b)_a (G n_b)_b]
+            ∂w_b/∂H_kJL = l n_bk (G n_b)_J Y_bL            ∂c_J/∂F_ab = −H_kJL G_La G_bk
+            ∂c_J/∂H_kML = δ_JM G_Lk
+
+        (the paper form: ∂w_b/∂F_ab = N_a N_b, ∂w_b/∂H_kJL = l N_k N_J Y_L, ∂c_J/∂H_kML =
+        δ_JM δ_Lk); the H derivatives symmetrised in their last two indices, as the protocol's.
+        :meth:`_q_weights_derivative_cs` (complex step) is the test oracle.
+        """
+        n = F.shape[0]
+        l, N, Y = self.averaging_length, self.N_b, self.Y_b
+        nb = len(N)
+        dw = np.zeros((n, nb, m))
+        dc = np.zeros((n, 2, m))
+        Hx = np.zeros((n, 2, 2, 2)) if H is None else H
+        if self.q_form == "paper":
+            dw[..., :4] = np.einsum("ba,bc->bac", N, N).reshape(1, nb, 4)
+            if m > 4:
+                dwH = l * np.einsum("bk,bJ,bL->bkJL", N, N, Y)
+                dcH = np.einsum("JM,Lk->JkML", np.eye(2), np.eye(2))
+        else:
+            det = F[:, 0, 0] * F[:, 1, 1] - F[:, 0, 1] * F[:, 1, 0]
+            G = np.stack([np.stack([F[:, 1, 1], -F[:, 0, 1]], -1),
+                          np.stack([-F[:, 1, 0], F[:, 0, 0]], -1)], 1) / det[:, None, None]
+            mv = np.einsum("pJi,bJ->pbi", G, N)                     # Gᵀ N
+            nrm = np.sqrt(np.einsum("pbi,pbi->pb", mv, mv))
+            nv = mv / nrm[..., None]
+            A = np.einsum("pkJL,bL,pJI->pbkI", Hx, Y, G)
+            s = np.einsum("pbkI,pbI->pbk", A, nv) + np.einsum("pbIk,pbI->pbk", A, nv)
+            t = (s - nv * np.einsum("pbi,pbi->pb", nv, s)[..., None]) / nrm[..., None]
+            Gn = np.einsum("pJI,pbI->pbJ", G, nv)
+            Gt = np.einsum("pJI,pbI->pbJ", G, t)
+            Atn = np.einsum("pbkI,pbk->pbI", A, nv)
+            dwF = -l * (np.einsum("pba,pbc->pbac", mv, Gt) + np.einsum("pba,pbc->pbac", Atn, Gn))
+            dw[..., :4] = dwF.reshape(n, nb, 4)
+            dc[..., :4] = -np.einsum("pkJL,pLa,pck->pJac", Hx, G, G).reshape(n, 2, 4)
+            if m > 4:
+                dwH = l * np.einsum("pbk,pbJ,bL->pbkJL", nv, Gn, Y)
+                dcH = np.einsum("JM,pLk->pJkML", np.eye(2), G)
+        if m > 4:
+            dwH = 0.5 * (dwH + np.swapaxes(dwH, -1, -2))
+            dcH = 0.5 * (dcH + np.swapaxes(dcH, -1, -2))
+            dw[..., 4:] = dwH.reshape(dwH.shape[:-3] + (8,))
+            dc[..., 4:] = dcH.reshape(dcH.shape[:-3] + (8,))
+        return dw, dc
+
+    def _q_weights_derivative_cs(self, F, H, m):
         """dw/dθ (n, n_b, m) and dc/dθ (n, 2, m) by complex-step differentiation (exact to
-        round-off: w and c are closed-form analytic functions of F and H)."""
+        round-off: w and c are closed-form analytic functions of F and H); the oracle of the
+        closed form above."""
         n = F.shape[0]
         h = 1e-30
-        dw = np.zeros((n, len(self.N_b), m))
-        dc = np.zeros((n, 2, m))
-        Fc = F.astype(complex)
-        Hc = None if H is None else H.astype(complex)
+        # all m perturbations in one batch of m·n points (one call instead of m)
+        Fc = np.repeat(F.astype(complex)[None], m, axis=0)                   # (m, n, 2, 2)
+        Hc = None if H is None else np.repeat(H.astype(complex)[None], m, axis=0)
         for j in range(m):
-            Fj, Hj = Fc.copy(), None if Hc is None else Hc.copy()
             if j < 4:
-                Fj[:, j // 2, j % 2] += 1j * h
+                Fc[j, :, j // 2, j % 2] += 1j * h
             else:
                 k, L, M = np.unravel_index(j - 4, (2, 2, 2))
-                Hj[:, k, L, M] += 1j * h
-            w, c = self._q_weights(Fj, Hj)
-            dw[..., j], dc[..., j] = w.imag / h, c.imag / h
+                Hc[j, :, k, L, M] += 1j * h
+        w, c = self._q_weights(Fc.reshape(m * n, 2, 2),
+                               None if Hc is None else Hc.reshape(m * n, 2, 2, 2))
+        dw = np.moveaxis(w.imag.reshape(m, n, -1) / h, 0, -1).copy()
+        dc = np.moveaxis(c.imag.reshape(m, n, 2) / h, 0, -1).copy()
         if m > 4:   # the protocol's H-derivatives are symmetrised in the last two indices
             for a in (dw, dc):
                 hh = a[..., 4:].reshape(a.shape[:-1] + (2, 2, 2))
@@ -381,9 +447,10 @@ class NetworkRVE:
         eq.substeps = np.ones(n, int)
 
         def merge(sel, sub, subsel=slice(None)):
-            for k in ("x", "converged", "residual", "barrier", "theta", "g", "K_loc"):
+            for k in ("x", "converged", "residual", "barrier", "theta", "g", "K"):
                 getattr(eq, k)[sel] = getattr(sub, k)[subsel]
-            eq.factors.forget(sel)          # their factorisations belong to the other solve
+            if eq.factors is not None:
+                eq.factors.forget(sel)      # their factorisations belong to the other solve
 
         def count(sel, sub):
             eq.iterations[sel] += sub.iterations
@@ -454,7 +521,7 @@ class NetworkRVE:
     def _leave_saddles(self, eq, x, M, cap, dcap, dxi, dfb, g, stable):
         """Replace converged saddle points by the stable equilibria that energy minimisation
         finds from a small random push off them (see ``leave_saddles``). Returns the updated
-        (x, dxi, dfb, g, stable); ``eq`` (its x, g, K_loc, theta) is updated in place."""
+        (x, dxi, dfb, g, stable); ``eq`` (its x, g, K, theta) is updated in place."""
         idx = np.flatnonzero(eq.converged & ~stable)
         if len(idx) == 0:
             return x, dxi, dfb, g, stable
@@ -484,7 +551,7 @@ class NetworkRVE:
             x = x.copy()
             x[pts] = sub.x[keep]
             eq.x = x
-            for k in ("g", "K_loc", "theta"):
+            for k in ("g", "K", "theta"):
                 getattr(eq, k)[pts] = getattr(sub, k)[keep]
             dxi, dfb, g = dxi.copy(), dfb.copy(), g.copy()
             dxi[pts], dfb[pts], g[pts] = out[0][good], out[1][good], out[2][good]
