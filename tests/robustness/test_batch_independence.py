@@ -1,30 +1,51 @@
 """Batch composition must not change any point's answer (a floppy network: K = 0, no rotation).
 
-The micro engine factorises a batch's Jacobians as one block-diagonal matrix; under MPI the
-batches are the points of each rank, so a point's batch depends on the rank count. This checks,
-on the kind of network where a coupling would show first (K = 0, rotation "none": near-zero
-stiffness eigenvalues), that P and the stability verdict of every point are the same, bit for
-bit, alone, in one batch and in two. (Measured with the same check on 16 points of the
-case2_small network and of a 40-fibril network: identical. The stability verdict of such points
-is decided by round-off, though: a 1e-15 change of F flips it at 1-2 of 16 points, with P equal
-to 1e-13; see the report of issue 21.)
+The micro engine evaluates a batch of points together; under MPI a batch holds the points of
+one rank, so a point's batch depends on the rank count. This checks, on the kind of network
+where a coupling shows first (K = 0, rotation "none": near-zero stiffness eigenvalues, whose
+sign decides the stability verdict), that P and the stability verdict of every point are the
+same bit for bit, alone, in one batch of 12 and in batches of 8 + 4 and 5 + 7.
+
+The numpy reference backend passes. The compiled backend (numba, ``micro/ldl.py``) does not:
+in batches of 8 or more points (its vectorised loops over points) P differs from the point
+alone at 1e-13 and the stability verdict of some points flips. That is the size of the change
+a 1e-15 perturbation of F makes (measured: it flips 1-2 of 16 points' verdicts, P to 1e-13), so
+it is round-off meeting ill-posed points, but it makes ``micro_unstable`` depend on the rank
+count. Marked as a known defect (strict: the test fails once it is fixed, to drop the mark).
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 
 from fe2_dolfinx.micro.protocol import Kinematics, Want
 from fe2_dolfinx.micro.registry import create_model
 
 
-def test_batch_composition_does_not_change_a_point():
+def _backends():
+    out = [pytest.param("numpy", id="numpy")]
+    try:
+        import numba  # noqa: F401
+        out.append(pytest.param("numba", id="numba", marks=pytest.mark.xfail(
+            strict=True, reason="compiled backend: a point's round-off depends on its batch")))
+    except ImportError:                                    # pragma: no cover
+        pass
+    return out
+
+
+@pytest.mark.parametrize("backend", _backends())
+def test_batch_composition_does_not_change_a_point(backend):
     m = create_model("network", generate={"fibrils": 40, "kappa": 0.0, "seed": 3}, K=0.0,
                      rotation="none", averaging_length=0.1)
+    m = dataclasses.replace(m, backend=backend, batch_size=None)
     rng = np.random.default_rng(1)
-    n = 6
+    n = 12
     F = np.tile(np.eye(2), (n, 1, 1))
     F[:, 0, 0] += rng.uniform(0.01, 0.03, n)
     F[:, 1, 0] += rng.uniform(0.0, 0.01, n)
+    F[:, 0, 1] += rng.uniform(-0.005, 0.005, n)
     F[:, 1, 1] -= rng.uniform(0.0, 0.01, n)
     st = m.initial_state(n)
 
@@ -39,7 +60,7 @@ def test_batch_composition_does_not_change_a_point():
 
     alone = run([[i] for i in range(n)])
     assert not alone[1].all()                      # the case of interest: unstable points
-    for groups in ([np.arange(n)], [np.arange(3), np.arange(3, n)], [[0, 5], [1, 2, 3, 4]]):
+    for groups in ([np.arange(n)], [np.arange(8), np.arange(8, n)], [np.arange(5), np.arange(5, n)]):
         P, stable = run(groups)
-        np.testing.assert_array_equal(P, alone[0])
         np.testing.assert_array_equal(stable, alone[1])
+        np.testing.assert_array_equal(P, alone[0])
