@@ -1,10 +1,11 @@
 """Robustness probes (bad input, untrusted files, a failing rank): shared helpers.
 
 Every test here runs with a hang guard: if it has not finished after ``FE2_HANG_TIMEOUT``
-seconds (default 120; each takes seconds), :mod:`faulthandler` prints every thread's stack and
-ends the process with exit code 1. Under ``mpirun -n 2`` (the Makefile's MPI stage) mpirun
-then stops the other rank, so a rank left waiting in a collective fails the stage at once
-instead of hanging until the stage's own timeout.
+seconds (default 120; each takes seconds), :mod:`faulthandler` writes every thread's stack to
+``$TMPDIR/fe2-hang-rank<R>.log`` (headed by the test's name; pytest captures the terminal's
+stderr) and ends the process with exit code 1. Under ``mpirun -n 2`` (the Makefile's MPI
+stage) mpirun then stops the other rank, so a rank left waiting in a collective fails the
+stage at once instead of hanging until the stage's own timeout.
 
 Fixtures:
     work        an empty folder (the same on every rank) made the current directory; the probe
@@ -20,19 +21,29 @@ from __future__ import annotations
 
 import faulthandler
 import os
-import sys
+import tempfile
 
 import pytest
 
 HANG_TIMEOUT = float(os.environ.get("FE2_HANG_TIMEOUT", "120"))
 
 
+def _hang_log():
+    rank = next((os.environ[k] for k in ("OMPI_COMM_WORLD_RANK", "PMIX_RANK", "PMI_RANK")
+                 if os.environ.get(k, "").isdigit()), "0")
+    return open(os.path.join(tempfile.gettempdir(), f"fe2-hang-rank{rank}.log"), "w")
+
+
 @pytest.fixture(autouse=True)
-def hang_guard():
-    """Fail (exit 1, stacks printed) instead of hanging: see the module docstring."""
-    faulthandler.dump_traceback_later(HANG_TIMEOUT, exit=True, file=sys.stderr)
+def hang_guard(request):
+    """Fail (exit 1, stacks written) instead of hanging: see the module docstring."""
+    log = _hang_log()
+    log.write(f"{request.node.nodeid}: still running after {HANG_TIMEOUT:g} s; stacks:\n")
+    log.flush()
+    faulthandler.dump_traceback_later(HANG_TIMEOUT, exit=True, file=log)
     yield
     faulthandler.cancel_dump_traceback_later()
+    log.close()
 
 
 @pytest.fixture

@@ -20,15 +20,21 @@ def barrier():
 
 
 def write_on_rank0(path: Path, data) -> None:
-    """Write a file on rank 0 only, then a barrier (files shared by all ranks)."""
-    rank = 0
-    if "mpi4py.MPI" in sys.modules:
-        rank = sys.modules["mpi4py.MPI"].COMM_WORLD.rank
-    if rank == 0:
+    """Write a file on rank 0 only (files are shared by all ranks), between two barriers.
+
+    The first barrier: no rank still reads the old file (a rank that finished a probe without
+    collectives runs ahead); the write goes to a temporary name renamed over the file, so no
+    reader ever sees a half-written one.
+    """
+    barrier()
+    if rank() == 0:
+        path = Path(path)
+        tmp = path.with_name(path.name + ".writing")
         if isinstance(data, bytes):
-            Path(path).write_bytes(data)
+            tmp.write_bytes(data)
         else:
-            Path(path).write_text(data)
+            tmp.write_text(data)
+        tmp.replace(path)
     barrier()
 
 
@@ -96,6 +102,7 @@ def tiny_run(work: Path, fe2, name: str = "first", extra=()) -> Path:
 def rewrite_npz(path: Path, **changes) -> None:
     """Rewrite an .npz on rank 0 with some members replaced (None: removed); then a barrier."""
     import numpy as np
+    barrier()                                  # nobody reads the old file any more
     if rank() == 0:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files if k not in changes}
@@ -104,5 +111,7 @@ def rewrite_npz(path: Path, **changes) -> None:
                 arrays.pop(k, None)
             else:
                 arrays[k] = v
-        np.savez(path, **arrays)
+        tmp = Path(path).with_name(Path(path).stem + ".rewriting.npz")
+        np.savez(tmp, **arrays)
+        tmp.replace(path)
     barrier()

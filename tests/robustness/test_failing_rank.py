@@ -56,12 +56,11 @@ def _same_error_everywhere(exc_info, *needles):
     """Every rank raised an InputError holding the needles, with the same message."""
     comm = MPI.COMM_WORLD
     msg = str(exc_info.value)
+    msgs = comm.allgather(msg)              # first the collective, then the assertions
     assert isinstance(exc_info.value, InputError), repr(exc_info.value)
     for n in needles:
         assert n in msg, msg
-    msgs = comm.allgather(msg)
     assert len(set(msgs)) == 1, msgs
-    comm.barrier()
 
 
 @pytest.mark.parametrize("content,needles", [
@@ -90,8 +89,9 @@ def test_malformed_msh_through_fe2_run(work, fe2):
     write_on_rank0(work / "scene.toml", gmsh_scene("bad.msh"))
     before = new_files(work)
     rc, err = fe2("run", work / "scene.toml", "--out", work / "run")
+    rcs = MPI.COMM_WORLD.allgather(rc)
     assert rc == 2 and "no physical surface" in err, err
-    assert MPI.COMM_WORLD.allgather(rc) == [2] * MPI.COMM_WORLD.size
+    assert rcs == [2] * MPI.COMM_WORLD.size
     assert new_files(work, before) == []
 
 

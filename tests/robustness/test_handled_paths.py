@@ -106,13 +106,13 @@ def test_unreadable_scene_files(work, fe2, monkeypatch):
     rc, err = fe2("run", work / "huge.toml", "--check")
     assert rc == 2 and "expected a TOML file of at most" in err, err
     write_on_rank0(work / "denied.toml", SCENE)
+    read_bytes = Path.read_bytes
 
     def denied(self):                 # as root, chmod 000 does not stop reading: simulate it
         if self.name == "denied.toml":
             raise PermissionError(13, "Permission denied")
-        return Path.read_bytes.__wrapped__(self)
-    denied.__wrapped__ = Path.read_bytes
-    monkeypatch.setattr(Path, "read_bytes", lambda self: denied(self))
+        return read_bytes(self)
+    monkeypatch.setattr(Path, "read_bytes", denied)
     rc, err = fe2("run", work / "denied.toml", "--check")
     assert rc == 2 and "cannot read it (Permission denied)" in err, err
 
