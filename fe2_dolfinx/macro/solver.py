@@ -263,6 +263,8 @@ class MacroSolver:
         except PETSc.Error as exc:          # e.g. a factorisation failure (collective in PETSc)
             log.debug("SNES raised %s", exc)
             reason = -999
+        if self.comm.allreduce(int(reason == -999), op=_max_op()):    # raised on some rank
+            reason = -999
         if reason == -999 or reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
             self._after_linear_failure(-999 if reason == -999 else self.snes.getKSP()
                                        .getConvergedReason())
@@ -363,10 +365,10 @@ class MacroSolver:
             except PETSc.Error as exc:
                 log.debug("tangent predictor: KSP raised %s", exc)
                 reason = -999
+        with tm("communication"):
+            reason = int(self.comm.allreduce(int(reason), op=_min_op()))   # one verdict
         self._after_linear_failure(reason)
         ok = reason > 0 and np.isfinite(du.norm())
-        with tm("communication"):
-            ok = bool(self.comm.allreduce(int(ok), op=_min_op()))   # one verdict everywhere
         if ok:
             x_old.axpy(1.0, du)
             x_old.copy(_compat.petsc_vec(u))
