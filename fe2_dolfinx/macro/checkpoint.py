@@ -335,8 +335,9 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
                          f"mesh file changed since it was written?")
     lo, hi = bounding_box(S.msh)
     scale = float(np.max(hi - lo))
+    coords = S.rule.coordinates()               # collective (JIT on first use): not inside
     with together(comm, f"restoring the checkpoint {str(path)!r}"):
-        u_older = _restore(S, path, meta, scale)
+        u_older = _restore(S, path, meta, scale, coords)
     S.coupler.invalidate()
     S.solver.restore(lam=meta["lam"], u_older=u_older, lam_older=meta["lam_older"],
                      dlam=meta["dlam"], total_cutbacks=meta["total_cutbacks"],
@@ -347,9 +348,16 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
     return meta
 
 
-def _restore(S, path: Path, meta: dict, scale: float):
-    """Set u and the regions' states from the file (local; the caller makes the verdict
-    collective). Returns u_older (local array) or None."""
+def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
+    """Set u and the regions' states from the file. Local (no collective call may happen in
+    here: a rank that raises skips the rest); the caller makes the verdict collective.
+
+    Args:
+        coords: the owned Gauss points' coordinates (``S.rule.coordinates()``).
+
+    Returns:
+        u_older (local array) or None.
+    """
     try:
         with np.load(path, allow_pickle=False) as z:
             V = S.u.function_space
@@ -360,7 +368,6 @@ def _restore(S, path: Path, meta: dict, scale: float):
                 raise InputError(f"resume: {str(path)!r}: the displacement is not finite or has "
                                  f"the wrong size (a damaged or hand-edited checkpoint)")
             u_older = z["u_older"][j].reshape(-1) if meta["has_older"] else None
-            coords = S.rule.coordinates()
             states = []
             for k, r in enumerate(S.coupler.regions):
                 jr = _match(z[f"r{k}.x"], coords[r.points], scale,

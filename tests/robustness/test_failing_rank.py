@@ -117,9 +117,11 @@ def test_resume_on_an_edited_msh_refused_on_every_rank(work, fe2):
 
 
 def test_resume_with_a_hand_edited_checkpoint_refused_on_every_rank(work, fe2):
-    """Without the hash (an older checkpoint) a point that has no counterpart on one rank's
-    part of the mesh makes every rank raise the same error."""
-    first = tiny_run(work, fe2)
+    """Without the hash (an older checkpoint) a node that has no counterpart on one rank's
+    part of the mesh (the corner (1, 1) of a 6 x 6 mesh: on 2 ranks, owned by one and far
+    from the other's) makes every rank raise the same error."""
+    six = ["--set", "mesh.divisions=[6,6]"]
+    first = tiny_run(work, fe2, extra=six)
     ck = first / "checkpoint.npz"
     with np.load(ck, allow_pickle=False) as z:
         dof_x = z["dof_x"].copy()
@@ -127,21 +129,23 @@ def test_resume_with_a_hand_edited_checkpoint_refused_on_every_rank(work, fe2):
     import json
     m = json.loads(meta)
     m.pop("mesh_sha256")                                    # as an older checkpoint
-    k = int(np.argmax(dof_x[:, 0] + dof_x[:, 1]))           # the node at (1, 1): one rank's
+    k = int(np.argmax(dof_x[:, 0] + dof_x[:, 1]))           # the node at (1, 1)
     dof_x[k] += [0.3, 0.2]
     rewrite_npz(ck, dof_x=dof_x, meta=np.array(json.dumps(m)))
     from fe2_dolfinx.scenes import load_scene
     from fe2_dolfinx.scenes.runner import run_scene
     with pytest.raises(InputError) as info:
-        run_scene(load_scene(work / "scene.toml"), MPI.COMM_WORLD, work / "second", resume=first)
+        run_scene(load_scene(work / "scene.toml", six[1:]), MPI.COMM_WORLD, work / "second",
+                  resume=first)
     _same_error_everywhere(info, "displacement nodes of this run have no counterpart",
                            "not the same mesh")
-    # the hash catches the same edit of the mesh itself at once
+    # with the hash, a checkpoint of another mesh is refused before any matching
     m2 = json.loads(meta)
     m2["mesh_sha256"] = "0" * 64
     rewrite_npz(ck, meta=np.array(json.dumps(m2)))
     with pytest.raises(InputError) as info:
-        run_scene(load_scene(work / "scene.toml"), MPI.COMM_WORLD, work / "third", resume=first)
+        run_scene(load_scene(work / "scene.toml", six[1:]), MPI.COMM_WORLD, work / "third",
+                  resume=first)
     _same_error_everywhere(info, "is of another mesh")
 
 
