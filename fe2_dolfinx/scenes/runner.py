@@ -80,10 +80,12 @@ def build_scene(scene: Scene, comm):
     from ..macro.quadrature import QuadratureRule
     from ..macro.solver import LoadPath
 
+    from ..macro.collective import together
     from ..macro.petsc_options import check_petsc_options
     if not scene.models:
         raise SceneError("scene: models were not created (parse with create_models=True)")
-    check_petsc_options(scene.snes_options(), parallel=comm.size > 1)    # same verdict everywhere
+    with together(comm, "checking the PETSc options"):        # one verdict for every rank
+        check_petsc_options(scene.snes_options(), parallel=comm.size > 1)
     msh, ct, ft, names = _mesh(scene, comm)
     phys = scene.tables["physics"]
     rule = QuadratureRule(msh, phys["quadrature_degree"])
