@@ -2,6 +2,7 @@
 # Install what fe2-dolfinx needs on Debian 12 (bookworm), and nothing that is already there.
 #
 #   scripts/bootstrap.sh                 apt packages (if missing) + .venv with the project (if stale)
+#                                        + the micro engine's compiled kernels in numba's cache
 #   scripts/bootstrap.sh --system-only   apt packages only (used by the Dockerfile and .ci/run)
 #
 # Step 1 asks dpkg-query which of the packages below are installed and calls
@@ -104,7 +105,25 @@ install_venv() {
     echo "$want" > "$stamp"
 }
 
+warm_numba_cache() {
+    # Compile the micro engine's numba kernels into the on-disk cache once (a few seconds to
+    # half a minute), so that the first run does not; quick (a check) when the cache is warm.
+    local out stamp="$REPO/.venv/.fe2-numba-warm" want
+    want="$(cat "$REPO"/fe2_dolfinx/micro/{kernels,ldl}.py | sha256sum | cut -d' ' -f1) ${NUMBA_CACHE_DIR:-default}"
+    if [[ -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
+        return 0
+    fi
+    if out="$("$REPO/.venv/bin/python" -m fe2_dolfinx.micro.backend --warm 2>&1)"; then
+        log "micro engine: $(head -n 1 <<<"$out")"
+        echo "$want" > "$stamp"
+    else
+        log "micro engine: could not warm the numba cache (the first run compiles):" >&2
+        echo "$out" | tail -n 5 >&2
+    fi
+}
+
 install_system
 if [[ "$SYSTEM_ONLY" -eq 0 ]]; then
     install_venv
+    warm_numba_cache
 fi

@@ -310,6 +310,22 @@ def _jit_checks(report: Report, mods: dict[str, Any]) -> None:
                      error="" if cc else "the form compiler's JIT needs a C compiler"))
 
 
+def _micro_backend_checks(report: Report) -> None:
+    """The micro engine's backend: compiled (numba) or the numpy reference, and whether
+    numba's on-disk cache holds this package's kernels (warm: no compile at the first call)."""
+    from ..micro.backend import backend_report
+    b = backend_report()
+    report.info["micro_backend"] = b
+    if b["numba"]:
+        detail = (f"numba {b['numba']}, cache {'warm' if b['cache_warm'] else 'cold (the first '}"
+                  f"{'' if b['cache_warm'] else 'run compiles the kernels)'}: {b['cache_dir']}")
+        report.add(Check("micro backend", True, b["default"], detail=detail, required=False))
+    else:
+        report.add(Check("micro backend", False, b["default"], apt="python3-numba", required=False,
+                         error=f"numba not importable ({b.get('error')}): the numpy reference "
+                               "runs (slower)"))
+
+
 def _git_info() -> dict[str, Any]:
     root = Path(__file__).resolve().parents[2]
     info: dict[str, Any] = {"root": str(root), "commit": os.environ.get("FE2_GIT_COMMIT") or None,
@@ -337,6 +353,7 @@ def collect() -> Report:
     _petsc_checks(report, mods)
     _mpi_checks(report, mods)
     _jit_checks(report, mods)
+    _micro_backend_checks(report)
     debs = _deb_versions(sorted(set(_DEB_OF.values())))
     for c in report.checks:
         c.deb_version = debs.get(_DEB_OF.get(c.name, ""), "")

@@ -116,6 +116,7 @@ def _check(args) -> dict:
     c["beta"] = _float("--beta", args.beta, what="a nonlinearity > 0", ok=lambda v: v > 0)
     c["K"] = _float("--K", args.K, what="a rotational stiffness >= 0", ok=lambda v: v >= 0)
     c["rotation"] = args.rotation
+    c["backend"] = args.backend
     c["cap"] = _parse_cap(args.cap)
     c["averaging_length"] = _float("--averaging-length", args.averaging_length,
                                    what="a length > 0", ok=lambda v: v > 0)
@@ -199,9 +200,12 @@ def _model(c, net):
         # the load path does its own continuation (halving from the last converged sub-step);
         # the RVE's internal substep retries would repeat that work for every failed solve
         extra["max_substeps"] = 1
-    return NetworkRVE(net, law=law, angular=AngularSpring(K=c["K"]), rotation=c["rotation"],
-                      cap=cap, averaging_length=c["averaging_length"],
-                      newton=NewtonOptions(rtol=c["rtol"], max_iter=c["max_iter"]), **extra)
+    model = NetworkRVE(net, law=law, angular=AngularSpring(K=c["K"]), rotation=c["rotation"],
+                       cap=cap, averaging_length=c["averaging_length"],
+                       newton=NewtonOptions(rtol=c["rtol"], max_iter=c["max_iter"]),
+                       backend=c["backend"], **extra)
+    c["backend"] = model.backend            # the one that runs (recorded in provenance)
+    return model
 
 
 # ------------------------------------------------------------------ outputs
@@ -345,6 +349,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--merge-tol", default=None, metavar="TOL",
                    help="clean-up merge distance (default 1e-3 for --generate, 1e-9 for files)")
     p.add_argument("--no-clean", action="store_true", help="use the network as it is")
+    p.add_argument("--backend", default="auto", choices=("auto", "numba", "numpy"),
+                   help="micro engine: compiled (numba, the default where it imports) or the "
+                        "numpy reference")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     p.add_argument("--save-positions", action="store_true",
                    help="also write OUTDIR/positions.npz (node positions per step)")

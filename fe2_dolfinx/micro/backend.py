@@ -112,15 +112,76 @@ def resolve_backend(name: str | None) -> str:
     return name
 
 
+def _cache_warm() -> bool:
+    """Whether numba's cache holds up-to-date compiled code of the main kernels (their index
+    files exist and match the source files' stamps), without compiling anything."""
+    from . import kernels, ldl
+    try:
+        return all(bool(f._cache._cache_file._load_index())      # {} when absent or stale
+                   for f in (kernels.assemble, kernels.step_scale, ldl._numeric, ldl._solve))
+    except Exception:       # a numba without these internals: judge by the files alone
+        d = Path(_numba_state["cache_dir"])
+        return any(d.rglob("*kernels*.nbi")) and any(d.rglob("*ldl*.nbi"))
+
+
 def backend_report() -> dict:
     """What ``fe2 doctor`` shows: the default backend, numba's version, its cache folder and
-    whether the cache holds compiled kernels of this package (warm) — without compiling."""
+    whether the cache holds this package's compiled kernels (warm) — without compiling."""
     out = {"default": default_backend(), "numba": None, "cache_dir": None, "cache_warm": False}
     if numba_available():
         out["numba"] = _numba_state["version"]
-        d = Path(_numba_state["cache_dir"])
-        out["cache_dir"] = str(d)
-        out["cache_warm"] = any(d.rglob("*kernels*.nbi")) and any(d.rglob("*ldl*.nbi"))
+        out["cache_dir"] = _numba_state["cache_dir"]
+        out["cache_warm"] = _cache_warm()
     else:
         out["error"] = _numba_state.get("error")
     return out
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every kernel, on a small network: both rotation
+    models, tangents, Q and H. Returns the seconds it took. Not collective."""
+    import time
+
+    import numpy as np
+
+    from .generate import generate_network
+    from .clean import clean_network
+    from .laws import AngularSpring
+    from .protocol import Kinematics, Want
+    from .rve import NetworkRVE
+
+    t0 = time.perf_counter()
+    net, _ = clean_network(generate_network(30, 0.0, 0.0, 1), merge_tol=1e-3)
+    F = np.array([np.diag([1.02, 0.99])] * 9)
+    H = np.zeros((9, 2, 2, 2))
+    H[:, 0, 0, 1] = H[:, 0, 1, 0] = 0.01
+    for rotation in ("energy", "chord"):
+        m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, backend="numba",
+                       averaging_length=0.1)
+        # 9 points: both the few-point and the vectorised loops of the factorisation
+        m.evaluate(Kinematics(F, H), m.initial_state(9), Want(tangent=True, Q=True))
+    return time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    """``python -m fe2_dolfinx.micro.backend [--warm]``: print the backend report (after
+    compiling the kernels into the cache with ``--warm``)."""
+    import argparse
+    import json
+    ap = argparse.ArgumentParser(description="The micro engine's backend and numba cache.")
+    ap.add_argument("--warm", action="store_true", help="compile the kernels into the cache")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    if args.warm:
+        if not numba_available():
+            print(f"numba not available ({_numba_state.get('error')}): nothing to compile")
+        elif _cache_warm():
+            print("numba cache already warm")
+        else:
+            print(f"compiled the micro kernels in {warm_up():.1f} s")
+    print(json.dumps(backend_report(), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

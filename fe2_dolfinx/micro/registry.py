@@ -17,7 +17,9 @@ Network parameters (for "network" and "affine"):
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
   points by the stable state energy minimisation finds next to them; default false), ``solver``
   ("auto" | "minimize" | "newton", network only: the first solve of each evaluation; "auto",
-  the default, is "minimize" for an energy-based rotation and "newton" for the chord model).
+  the default, is "minimize" for an energy-based rotation and "newton" for the chord model),
+  ``backend`` ("auto" | "numba" | "numpy", network only: the compiled engine or the numpy
+  reference; "auto", the default, is numba where it imports, see :mod:`~.backend`).
 """
 from __future__ import annotations
 
@@ -115,7 +117,7 @@ def _parse_cap(cap):
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
                      averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
-                     solver="auto", base_dir=None):
+                     solver="auto", backend="auto", base_dir=None):
     from .equilibrium import NewtonOptions
     from .rve import NetworkRVE
 
@@ -126,7 +128,7 @@ def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6
     return NetworkRVE(net, law=law, angular=spring, rotation=rotation, cap=_parse_cap(cap),
                       cap_offset=float(cap_offset), averaging_length=float(averaging_length),
                       newton=NewtonOptions(**newton), q_form=q_form,
-                      leave_saddles=bool(leave_saddles), solver=solver)
+                      leave_saddles=bool(leave_saddles), solver=solver, backend=backend)
 
 
 def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
