@@ -131,6 +131,7 @@ class NetworkTopology:
         self.n_loc_vec = len(vec_rows)
         self.S_vec = sp.csr_matrix((np.ones(len(vec_rows)), (vec_rows, np.arange(len(vec_rows)))),
                                    shape=(self.ndof, len(vec_rows)))
+        self.S_vec_seg = self.S_vec[:, :sd.size].tocsr()      # the segments' part
         # matrix COO pattern
         rows = np.concatenate([np.repeat(sd, 4, axis=1).ravel(), np.repeat(td, 6, axis=1).ravel()])
         cols = np.concatenate([np.tile(sd, (1, 4)).ravel(), np.tile(td, (1, 6)).ravel()])
@@ -506,17 +507,19 @@ class NetworkMechanics:
         n = lam.shape[0]
         if capv is None:
             return np.zeros((n, topo.ndof))
-        # f = f(λc) + f'(λc)(λ-λc) above the cap: ∂f/∂λc = f''(λc)(λ-λc)
-        h = 1e-6 * np.maximum(1.0, np.abs(capv))
-        _, d1 = self.law.force(capv + h, None)
-        _, d0 = self.law.force(capv - h, None)
-        f2 = (d1 - d0) / (2 * h)
+        # f = f(λc) + f'(λc)(λ-λc) above the cap: ∂f/∂λc = f''(λc)(λ-λc); f'' in closed form
+        # where the law has it, else by central differences of f'
+        if hasattr(self.law, "curvature"):
+            f2 = self.law.curvature(capv)
+        else:
+            h = 1e-6 * np.maximum(1.0, np.abs(capv))
+            _, d1 = self.law.force(capv + h, None)
+            _, d0 = self.law.force(capv - h, None)
+            f2 = (d1 - d0) / (2 * h)
         dfc = np.where(lam > capv, f2 * (lam - capv), 0.0)
         gc = dfc[..., None] * e
         loc = np.concatenate([-gc, gc], axis=2).reshape(n, -1)
-        nt = topo.n_loc_vec - loc.shape[1]
-        loc = np.concatenate([loc, np.zeros((n, nt))], axis=1)
-        return np.asarray((topo.S_vec @ loc.T).T)
+        return np.asarray((topo.S_vec_seg @ loc.T).T)
 
     def _angular(self, x, need_K, theta_ref=None):
         topo = self.topo

@@ -96,6 +96,13 @@ class ExponentialLaw(SegmentLaw):
         """``df/dλ`` at λ = 1 (αβ)."""
         return self.alpha * self.beta
 
+    def curvature(self, lam):
+        """``d²f/dλ²`` of the exponential part (no cap, no barrier): ``αβ e (1 + βλ²)``,
+        ``e = exp(β(λ² − 1)/2)`` (the cap continuation's sensitivity to the cap needs it)."""
+        lam = np.asarray(lam, dtype=float)
+        e = np.exp(self.beta * 0.5 * (lam * lam - 1.0))
+        return self.alpha * self.beta * e * (1.0 + self.beta * lam * lam)
+
     def force(self, lam, cap=None):
         lam = np.asarray(lam, dtype=float)
         a, b = self.alpha, self.beta

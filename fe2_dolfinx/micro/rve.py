@@ -58,6 +58,16 @@ SADDLE_KICK = 1e-3
 SADDLE_SEED = 20261215
 
 
+def _inv2(A: np.ndarray) -> np.ndarray:
+    """Inverses of (n, 2, 2) matrices in closed form (numpy's batched inv costs a LAPACK call
+    set-up per batch that shows on the hot path)."""
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    out = np.empty_like(A)
+    out[:, 0, 0], out[:, 1, 1] = A[:, 1, 1], A[:, 0, 0]
+    out[:, 0, 1], out[:, 1, 0] = -A[:, 0, 1], -A[:, 1, 0]
+    return out / det[:, None, None]
+
+
 def macro_stretch(F: np.ndarray):
     """Largest principal stretch of F (n, 2, 2) and its derivative d λ / dF (n, 2, 2)."""
     C = np.einsum("pki,pkj->pij", F, F)
@@ -386,7 +396,7 @@ class NetworkRVE:
         x = self._positions(Fi, Hi, self.network.nodes - CENTER)
         x[:, topo.bnodes] = self._positions(Fi, Hi, self.Y_b)
         Fo = np.eye(2) + state["theta"][idx][:, :4].reshape(-1, 2, 2)
-        inc = np.einsum("pij,pjk->pik", Fi, np.linalg.inv(Fo))
+        inc = np.einsum("pij,pjk->pik", Fi, _inv2(Fo))
         xo = state["x"][idx].reshape(len(idx), -1, 2)
         xf = (CENTER + np.einsum("pij,pbj->pbi", inc, xo - CENTER)).reshape(len(idx), -1)
         if not predictor:

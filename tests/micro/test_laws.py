@@ -71,3 +71,13 @@ def test_bad_angular_and_linear_parameters():
         AngularSpring(K=-1.0)
     with pytest.raises(InputError, match="k"):
         LinearLaw(k=0.0)
+
+
+def test_exponential_curvature_is_the_derivative_of_the_stiffness():
+    """ExponentialLaw.curvature (d²f/dλ², used for the cap's sensitivity) against central
+    differences of df/dλ (error ~h²f'''' ≈ 1e-8 relative at h = 1e-5)."""
+    law = ExponentialLaw(alpha=40.0, beta=6.0)
+    lam = np.linspace(0.8, 1.4, 13)
+    h = 1e-5
+    fd = (law.force(lam + h)[1] - law.force(lam - h)[1]) / (2 * h)
+    assert np.allclose(law.curvature(lam), fd, rtol=1e-7)
