@@ -35,7 +35,7 @@ from .network import Network
 log = logging.getLogger(__name__)
 
 __all__ = ["NetworkTopology", "NetworkMechanics", "NewtonOptions", "EquilibriumResult",
-           "solve_equilibrium", "minimize_energy", "condense", "TWO_PI"]
+           "solve_equilibrium", "minimize_energy", "solve_stabilized", "condense", "TWO_PI"]
 
 TWO_PI = 2.0 * np.pi
 #: the blocks of the stiffness (free/boundary rows x free/boundary columns), in storage order
@@ -614,6 +614,8 @@ class NewtonOptions:
             fails (warm scene-2 points with a pair inside the barrier: the full Newton step
             crossed the pair, and six rejected steps raised the shift before any step was
             accepted, 12 iterations instead of 3; ``docs/performance.md``).
+        nonmonotone: :func:`solve_stabilized` accepts a step whose scaled residual norm is
+            below this many times the current one (a non-monotone test: see there).
         mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
             applied after a singular factorisation; a shift relaxed below it is dropped.
         mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
@@ -645,6 +647,7 @@ class NewtonOptions:
     mu_reject: float = 1e-6
     xtol: float = 1e-12
     max_gap_closure: float = 0.5
+    nonmonotone: float = 10.0
 
 
 @dataclass
@@ -1064,6 +1067,47 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 
+def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
+    """Steps ``d = −(K_ii + μ k I)⁻¹ g`` of the points ``active`` with, per point, the smallest
+    shift μ (×10 from ``opts.mu0``, up to 30 tries) for which the factorisation has no negative
+    pivot: positive definite for symmetric K_ii (a descent direction of the energy); for the
+    chord model's LDU, all pivots positive. ``mu`` is raised in place. Each round's
+    factorisation is used at once and dropped (memory: one at a time), or kept in ``factors``
+    (reference backend) when every point of the round took it.
+
+    Returns:
+        (d (k, nf), have (k,) bool: a direction was found, factorisations made).
+    """
+    topo = mech.topo
+    fd = topo.fdofs
+    vals0 = K[active, topo.kslice("ii")]
+    dx = np.zeros((len(active), topo.nf))
+    have = np.zeros(len(active), bool)
+    todo = np.arange(len(active))
+    nfact = 0
+    for _ in range(30):
+        if len(todo) == 0:
+            break
+        v = vals0[todo]
+        v[:, topo.diag_ii] += (mu[active[todo]] * kscale)[:, None]
+        lu = mech.factorize(v)
+        del v
+        neg = lu.negative_pivots()
+        nfact += 1
+        pd = neg == 0
+        if np.any(pd):
+            sel = np.flatnonzero(pd)
+            dx[todo[pd]] = -lu.solve(g[active[todo[pd]]][:, fd], sel)
+            have[todo[pd]] = True
+            if np.all(pd) and factors is not None:
+                factors.add(lu, active[todo])
+        del lu
+        bad = todo[~pd]
+        mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
+        todo = bad
+    return dx, have, nfact
+
+
 def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
                     max_iter: int = 300) -> EquilibriumResult:
@@ -1091,11 +1135,38 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     Raises:
         InputError: the model is not conservative (``rotation="chord"``).
     """
+    if mech.topo.rotation == "chord":
+        raise InputError("minimize_energy: the chord model (paper eq. 16) has no energy; "
+                         "use solve_equilibrium or solve_stabilized")
+    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "energy")
+
+
+def solve_stabilized(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
+                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
+                     max_iter: int = 300) -> EquilibriumResult:
+    """Stabilised Newton for any model, the non-conservative chord model (eq. 16) included.
+
+    The step is that of :func:`minimize_energy`, ``(K_ii + μ k I) d = −g`` with the smallest
+    shift μ for which the factorisation's pivots are all positive (for the chord model's
+    nearly symmetric Jacobian: its LDU without pivoting), so a point near an unstable
+    equilibrium (compressed fibrils, buckling) is not drawn into it but moves on as along the
+    damped dynamics ẋ = −g, like pseudo-transient continuation; μ is divided by 10 after full
+    steps, so near a stable equilibrium the steps become Newton's. Without an energy the step
+    is accepted by a non-monotone test on the scaled residual norm: finite and below
+    ``opts.nonmonotone`` times the current one (a buckling network must pass through larger
+    residuals on its way off an unstable state: with a monotone test the chord model stalled on
+    scene 1's networks at 2-5 % strip-biaxial extension, measured); otherwise halved.
+
+    Args, returns: as :func:`solve_equilibrium`; ``max_iter``: iterations.
+    """
+    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "residual")
+
+
+def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept) -> EquilibriumResult:
+    """The loop of :func:`minimize_energy` (``accept="energy"``: an Armijo test on the energy
+    change) and :func:`solve_stabilized` (``"residual"``: the non-monotone residual test)."""
     t0 = time.perf_counter()
     topo = mech.topo
-    if topo.rotation == "chord":
-        raise InputError("minimize_energy: the chord model (paper eq. 16) has no energy; "
-                         "use solve_equilibrium")
     n = x_init.shape[0]
     fd = topo.fdofs
     xf = x_init.reshape(n, -1).copy()
@@ -1111,9 +1182,9 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     g, Kl, T = ev["g"], ev["K"], ev["T"]
     thr = ev["theta"]
     res = _residual_norm(mech, g, T)
+    merit = _merit(mech, g, T)
     nfact = 0
     factors = None if mech.compiled else FactorCache(n, topo.nf)
-    ii = topo.kslice("ii")
     active = np.flatnonzero(np.isfinite(res))
     if topo.nf == 0:
         conv[:] = True
@@ -1124,39 +1195,14 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[~done]
         if len(active) == 0 or it == max_iter:
             break
-        vals0 = Kl[active, ii]
-        # the smallest shift that makes K_ii + μ k I positive definite (per point); each
-        # round's factorisation is used at once and dropped (memory: one at a time)
-        dx = np.zeros((len(active), topo.nf))
-        have = np.zeros(len(active), bool)
-        todo = np.arange(len(active))
-        for _ in range(30):
-            if len(todo) == 0:
-                break
-            v = vals0[todo]
-            v[:, topo.diag_ii] += (mu[active[todo]] * kscale)[:, None]
-            lu = mech.factorize(v)
-            del v
-            neg = lu.negative_pivots()
-            nfact += 1
-            pd = neg == 0
-            if np.any(pd):
-                sel = np.flatnonzero(pd)
-                dx[todo[pd]] = -lu.solve(g[active[todo[pd]]][:, fd], sel)
-                have[todo[pd]] = True
-                if np.all(pd) and factors is not None:
-                    factors.add(lu, active[todo])
-            del lu
-            bad = todo[~pd]
-            mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
-            todo = bad
-        del vals0
+        dx, have, nf = _shifted_directions(mech, Kl, g, active, mu, kscale, opts, factors)
+        nfact += nf
         its[active] += 1
         dx *= mech.step_scale(xf[active], dx, opts, thr[active])[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))
-        pending = have & (slope < 0)
+        pending = have & (slope < 0) if accept == "energy" else have.copy()
         base = xf[active]
         for ls in range(opts.ls_max + 4):
             idx = np.flatnonzero(pending)
@@ -1164,20 +1210,25 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                 break
             pts = active[idx]
             # the end of the step with its stiffness on the first trial (usually accepted: the
-            # stiffness is needed there), forces only after; the mid-point forces only
+            # stiffness is needed there), forces only after
             withK = ls == 0
             trial = base[idx].copy()
             trial[:, fd] += alpha[idx, None] * dx[idx]
-            mid = base[idx].copy()
-            mid[:, fd] += (0.5 * alpha[idx])[:, None] * dx[idx]
             ev1 = mech.evaluate(trial.reshape(len(idx), -1, 2), capsel(pts), need_K=withK,
                                 theta_ref=thr[pts])
-            gm = mech.evaluate(mid.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
-                               theta_ref=thr[pts])["g"]
-            # Simpson's rule for ΔE = α ∫₀¹ g(x + tαd)·d dt (g at t = 0 is the slope's)
-            dE = alpha[idx] / 6.0 * (slope[idx] + 4.0 * np.einsum("pf,pf->p", gm[:, fd], dx[idx])
-                                     + np.einsum("pf,pf->p", ev1["g"][:, fd], dx[idx]))
-            ok = np.isfinite(dE) & (dE <= 1e-4 * alpha[idx] * slope[idx])
+            if accept == "energy":
+                mid = base[idx].copy()
+                mid[:, fd] += (0.5 * alpha[idx])[:, None] * dx[idx]
+                gm = mech.evaluate(mid.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
+                                   theta_ref=thr[pts])["g"]
+                # Simpson's rule for ΔE = α ∫₀¹ g(x + tαd)·d dt (g at t = 0 is the slope's)
+                dE = alpha[idx] / 6.0 * (slope[idx]
+                                         + 4.0 * np.einsum("pf,pf->p", gm[:, fd], dx[idx])
+                                         + np.einsum("pf,pf->p", ev1["g"][:, fd], dx[idx]))
+                ok = np.isfinite(dE) & (dE <= 1e-4 * alpha[idx] * slope[idx])
+            else:
+                mn = _merit(mech, ev1["g"], ev1["T"])
+                ok = np.isfinite(mn) & (mn < opts.nonmonotone * merit[pts])
             if np.any(ok):
                 sel = np.flatnonzero(ok)
                 ps = pts[sel]
@@ -1189,6 +1240,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                 g[ps], Kl[ps], T[ps] = evn["g"], evn["K"], evn["T"]
                 thr[ps] = evn["theta"]
                 res[ps] = _residual_norm(mech, evn["g"], evn["T"])
+                merit[ps] = _merit(mech, evn["g"], evn["T"])
             pending[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
         rejected = active[pending | ~have]

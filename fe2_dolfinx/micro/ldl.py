@@ -343,10 +343,11 @@ class BatchedLDL:
         return out.reshape(shape)
 
     def negative_pivots(self) -> np.ndarray:
-        """(npts,) negative entries of D: the negative eigenvalues of each symmetric matrix
-        (−1 for a singular point or a non-symmetric factorisation, where it means nothing)."""
-        if not self.symmetric:
-            return np.full(self.npts, -1)
+        """(npts,) negative entries of D (−1 for a singular point or non-finite values). For a
+        symmetric matrix: its negative eigenvalues (Sylvester). For the LDU of a non-symmetric
+        one: negative pivots, zero when every leading principal minor (in the fill-reducing
+        order) is positive; for the chord model's nearly symmetric Jacobian this is the
+        stability test used (``docs/theory.md`` §6)."""
         neg = np.sum(self.D < 0, axis=0).astype(int)
         neg[self.singular | ~np.all(np.isfinite(self.D), axis=0)] = -1
         return neg

@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from .equilibrium import (TWO_PI, NetworkMechanics, NetworkTopology, NewtonOptions,
-                          _angle_ccw, condense, minimize_energy, solve_equilibrium)
+from .equilibrium import (TWO_PI, EquilibriumResult, NetworkMechanics, NetworkTopology,
+                          NewtonOptions, _angle_ccw, condense, minimize_energy,
+                          solve_equilibrium, solve_stabilized)
 from .laws import AngularSpring, ExponentialLaw
 from .network import Network
 from .protocol import ArrayState, Kinematics, MicroResponse, Want
@@ -161,19 +162,22 @@ class NetworkRVE:
             needed 12 SNES iterations instead of 3 (residual bouncing at 1e-7; forces 0.03 %
             apart). Off, saddles are reported (``MicroResponse.stable``), not repaired
             (``docs/theory.md`` §2).
-        solver: the first solve of every evaluation: ``"minimize"`` (energy-based models:
-            Newton descent of the energy with inertia-controlled shifts,
-            :func:`~.equilibrium.minimize_energy`, which ends at stable equilibria) or
-            ``"newton"`` (damped Newton on the residual, :func:`~.equilibrium.solve_equilibrium`,
-            which can stop at saddles). ``"auto"`` (default) is ``"minimize"`` for an
-            energy-based rotation and ``"newton"`` for the chord model, which has no energy;
-            the resolved name is what the model holds. A predicted start with NaN forces starts
-            the descent from the mapped guess instead. The fall-backs for points that fail are
-            the same. Measured (``docs/performance.md``, sessions 5-6): on first sweeps of late
-            load steps at the paper's size the descent took 33 / 38 iterations per point
-            instead of 87 / 126 (scene 3 / scene 2; 2-2.6× less CPU), scene 2's 20 points in the
-            same equilibria (P to 5e-11), 4 of scene 3's 25 in others (P ≤ 0.44 %), where
-            Newton had stopped at a saddle or another branch.
+        solver: the first solve of every evaluation, and the fall-back of the others:
+            ``"minimize"`` (energy-based models: Newton descent of the energy with
+            inertia-controlled shifts, :func:`~.equilibrium.minimize_energy`, which ends at
+            stable equilibria), ``"stabilized"`` (any model, the chord model's: the same
+            shifted steps accepted by a non-monotone residual test,
+            :func:`~.equilibrium.solve_stabilized`, which ends where every pivot is positive)
+            or ``"newton"`` (damped Newton on the residual,
+            :func:`~.equilibrium.solve_equilibrium`, which can stop at saddles; its fall-back
+            is the model's descent). ``"auto"`` (default) is ``"minimize"`` for an
+            energy-based rotation and ``"stabilized"`` for the chord model, which has no
+            energy; the resolved name is what the model holds. A predicted start with NaN
+            forces starts the descent from the mapped guess instead. Measured
+            (``docs/performance.md``): the descent takes 2-2.6x fewer micro iterations than
+            Newton on late load steps at the paper's size and ends at stable equilibria where
+            Newton stops at saddles; the stabilised Newton carries the chord model through
+            scene 1's strip-biaxial paths where Newton stalled at 2-5 % strain.
         backend: the engine's implementation: ``"numba"`` (compiled), ``"numpy"`` (the
             reference) or ``"auto"`` (default: numba where it imports; see
             :mod:`~.backend`). The resolved name is what the model holds.
@@ -203,10 +207,11 @@ class NetworkRVE:
     def __post_init__(self):
         if not (np.isfinite(self.averaging_length) and self.averaging_length > 0):
             raise InputError(f"averaging_length: expected a positive length, got {self.averaging_length}")
-        if self.solver not in ("auto", "newton", "minimize"):
-            raise InputError(f"solver: expected 'auto', 'newton' or 'minimize', got {self.solver!r}")
+        if self.solver not in ("auto", "newton", "minimize", "stabilized"):
+            raise InputError(f"solver: expected 'auto', 'newton', 'minimize' or 'stabilized', "
+                             f"got {self.solver!r}")
         if self.solver == "auto":
-            self.solver = "newton" if self.rotation == "chord" else "minimize"
+            self.solver = "stabilized" if self.rotation == "chord" else "minimize"
         if self.solver == "minimize" and self.rotation == "chord":
             raise InputError("solver = 'minimize' needs an energy: the chord model (paper "
                              "eq. 16) has none; use rotation = 'energy' or solver = 'newton'")
@@ -431,26 +436,33 @@ class NetworkRVE:
         g = self.mech.evaluate(x, cap, need_K=False, theta_ref=theta_ref)["g"]
         return np.all(np.isfinite(g), axis=1)
 
+    def _descent(self, x, cap, theta_ref, max_iter=None):
+        """The model's descent solve: energy minimisation for energy-based rotations,
+        the stabilised Newton (:func:`~.equilibrium.solve_stabilized`) for the chord model."""
+        f = (solve_stabilized if self.rotation == "chord" or self.solver == "stabilized"
+             else minimize_energy)
+        return f(self.mech, x, cap, self.newton, theta_ref=theta_ref,
+                 max_iter=self.newton.max_iter if max_iter is None else max_iter)
+
     def _solve(self, F, H, theta, cap, state):
         """Equilibrium at (F, H) for all points, with fall-backs for the points that fail:
-        (1) restart from the committed configuration mapped by the incremental deformation
-        (no predictor), (2) for energy-based models, energy minimisation
-        (:func:`~.equilibrium.minimize_energy`), (3) continuation
-        from the state's drive in 2, 4, ... ``max_substeps`` equal substeps."""
+        (1) with the Newton first solve, a restart from the committed configuration mapped by
+        the incremental deformation (no predictor); (2) the descent solve (energy minimisation,
+        or the stabilised Newton for the chord model) from the predictor's and the mapped
+        guess; (3) continuation from the committed drive in adaptive substeps
+        (:meth:`_continuation`)."""
         n = F.shape[0]
-        topo = self.topo
         idx = np.arange(n)
         angles = self.state_angles(state)
         x0 = self._initial_guess(F, H, theta, state, idx)
-        if self.solver == "minimize":
+        if self.solver != "newton":
             # a predicted start that is invalid (a segment moved past its angular neighbour:
             # NaN forces; 22 of 25 points at a late scene-3 step) is replaced by the mapped
-            # guess; minimize_energy cannot repair an invalid start
+            # guess; the descent cannot repair an invalid start
             bad = np.flatnonzero(~self._valid_start(x0, cap, angles))
             if len(bad):
                 x0[bad] = self._initial_guess(F, H, theta, state, bad, predictor=False)
-            eq = minimize_energy(self.mech, x0, cap, self.newton, theta_ref=angles,
-                                 max_iter=self.newton.max_iter)
+            eq = self._descent(x0, cap, angles)
         else:
             eq = solve_equilibrium(self.mech, x0, cap, self.newton, theta_ref=angles)
         del x0
@@ -467,66 +479,97 @@ class NetworkRVE:
             eq.factorizations += sub.factorizations
 
         bad = np.flatnonzero(~eq.converged)
-        if len(bad) and np.any(state["has_Y"][bad]):
+        if len(bad) and self.solver == "newton" and np.any(state["has_Y"][bad]):
             x2 = self._initial_guess(F, H, theta, state, bad, predictor=False)
             sub = solve_equilibrium(self.mech, x2, None if cap is None else cap[bad],
                                     self.newton, theta_ref=angles[bad])
             merge(bad, sub)
             count(bad, sub)
-        # (2) energy-based models: minimise the energy (passes folds of the equilibrium path,
-        # where residual-based Newton stalls), from the predictor's guess, then the mapped one
+        # (2) the descent (passes folds of the equilibrium path, where residual-based Newton
+        # stalls), from the predictor's guess, then the mapped one
         eq.energy_minimised = 0
-        if self.rotation != "chord":
-            # (the predictor's guess was the first solve's start with solver = "minimize")
-            for predictor in ((False,) if self.solver == "minimize" else (True, False)):
-                bad = np.flatnonzero(~eq.converged)
-                if len(bad) == 0:
-                    break
-                # in chunks of FALLBACK_CHUNK points: bounds the memory of the shifted
-                # factorisations (a failing batch can be the whole batch)
-                for c in range(0, len(bad), FALLBACK_CHUNK):
-                    part = bad[c:c + FALLBACK_CHUNK]
-                    xg = self._initial_guess(F, H, theta, state, part, predictor=predictor)
-                    sub = minimize_energy(self.mech, xg, None if cap is None else cap[part],
-                                          self.newton, theta_ref=angles[part])
-                    ok = sub.converged
-                    merge(part[ok], sub, ok)
-                    count(part, sub)
-                    eq.energy_minimised += int(ok.sum())
-                    del sub
-        k = 2
-        while k <= self.max_substeps:
+        # (the predictor's guess was the first solve's start with a descent first solve)
+        for predictor in ((False,) if self.solver != "newton" else (True, False)):
             bad = np.flatnonzero(~eq.converged)
             if len(bad) == 0:
                 break
-            th0, th1 = state["theta"][bad], theta[bad]
-            sub_state = state.take(bad)
-            ok = np.ones(len(bad), bool)
-            for j in range(1, k + 1):
-                thj = th0 + (th1 - th0) * (j / k)
-                Fj = np.eye(2) + thj[:, :4].reshape(-1, 2, 2)
-                Hj = None if H is None else thj[:, 4:].reshape(-1, 2, 2, 2)
-                capj = self._caps(Fj)[0]
-                xj = self._initial_guess(Fj, Hj, thj, sub_state, np.arange(len(bad)), predictor=False)
-                ej = solve_equilibrium(self.mech, xj, capj, self.newton,
-                                       theta_ref=self.state_angles(sub_state))
-                count(bad, ej)
-                ok &= ej.converged
-                arr = dict(sub_state.arrays)
-                arr["x"] = np.where(ej.converged[:, None], ej.x[:, topo.fnodes].reshape(len(bad), -1),
-                                    arr["x"])
-                arr["theta"] = np.where(ej.converged[:, None], thj, arr["theta"])
-                deg = topo.degenerate
-                arr["angles_degenerate"] = np.where(ej.converged[:, None], ej.theta[:, deg],
-                                                    arr["angles_degenerate"])
-                sub_state = ArrayState(len(bad), arr)
-            good = bad[ok]
-            if len(good):
-                # ej is the final substep (j = k), at the target drive
-                merge(good, ej, ok)
-            eq.substeps[bad] = k
-            k *= 2
+            # in chunks of FALLBACK_CHUNK points: bounds the memory of the shifted
+            # factorisations (a failing batch can be the whole batch)
+            for c in range(0, len(bad), FALLBACK_CHUNK):
+                part = bad[c:c + FALLBACK_CHUNK]
+                xg = self._initial_guess(F, H, theta, state, part, predictor=predictor)
+                sub = self._descent(xg, None if cap is None else cap[part], angles[part])
+                ok = sub.converged
+                merge(part[ok], sub, ok)
+                count(part, sub)
+                eq.energy_minimised += int(ok.sum())
+                del sub
+        bad = np.flatnonzero(~eq.converged)
+        if len(bad) and self.max_substeps > 1:
+            sub, ok, nsub = self._continuation(F, H, theta, state, bad)
+            merge(bad[ok], sub, ok)
+            count(bad, sub)
+            eq.substeps[bad] = nsub
         return eq
+
+    def _continuation(self, F, H, theta, state, idx):
+        """Micro load continuation of the points ``idx``: each walks its RVE's drive from the
+        committed state (``state``'s θ) to the target θ in adaptive substeps, the macro step
+        unchanged. Substep t → t + Δt (Δt = ½ first) with the descent solve from the last
+        converged substep's configuration mapped by the incremental deformation; Δt is halved
+        after a failure and grown by 1.5 after a success, for at most ``4 max_substeps``
+        substep solves and down to ``1 / (8 max_substeps)``.
+
+        Returns:
+            (EquilibriumResult at the target for the points idx, converged (k,) bool,
+            substeps taken (k,) int).
+        """
+        topo = self.topo
+        k = len(idx)
+        th0, th1 = state["theta"][idx], theta[idx]
+        sub_state = state.take(idx)
+        t = np.zeros(k)
+        dt = np.full(k, 0.5)
+        nsub = np.zeros(k, int)
+        its = np.zeros(k, int)
+        nfact = 0
+        dt_min = 1.0 / (8 * self.max_substeps)
+        out = EquilibriumResult(x=np.zeros((k, topo.n_nodes, 2)), converged=np.zeros(k, bool),
+                                iterations=its, residual=np.full(k, np.inf),
+                                barrier=np.zeros(k, int))
+        out.theta = np.zeros((k, len(topo.triples)))
+        out.g = np.zeros((k, topo.ndof))
+        out.K = np.zeros((k, topo.nnz_K))
+        active = np.arange(k)
+        for _ in range(4 * self.max_substeps):
+            active = active[(t[active] < 1.0) & (dt[active] >= dt_min)]
+            if len(active) == 0:
+                break
+            tn = np.minimum(1.0, t[active] + dt[active])
+            thj = th0[active] + (th1[active] - th0[active]) * tn[:, None]
+            Fj = np.eye(2) + thj[:, :4].reshape(-1, 2, 2)
+            Hj = None if H is None else thj[:, 4:].reshape(-1, 2, 2, 2)
+            st = sub_state.take(active)
+            xj = self._initial_guess(Fj, Hj, thj, st, np.arange(len(active)), predictor=False)
+            ej = self._descent(xj, self._caps(Fj)[0], self.state_angles(st))
+            its[active] += ej.iterations
+            nfact += ej.factorizations
+            nsub[active] += 1
+            ok = ej.converged
+            good = active[ok]
+            arr = {key: a.copy() for key, a in sub_state.arrays.items()}
+            arr["x"][good] = ej.x[ok][:, topo.fnodes].reshape(len(good), arr["x"].shape[1])
+            arr["theta"][good] = thj[ok]
+            arr["angles_degenerate"][good] = ej.theta[ok][:, topo.degenerate]
+            sub_state = ArrayState(k, arr)
+            t[good] = tn[ok]
+            dt[good] = np.minimum(1.5 * dt[good], 1.0)
+            dt[active[~ok]] *= 0.5
+            at_end = ok & (tn >= 1.0)
+            for f in ("x", "converged", "residual", "barrier", "theta", "g", "K"):
+                getattr(out, f)[active[at_end]] = getattr(ej, f)[at_end]
+        out.factorizations = nfact
+        return out, t >= 1.0, nsub
 
     def _leave_saddles(self, eq, x, M, cap, dcap, dxi, dfb, g, stable):
         """Replace converged saddle points by the stable equilibria that energy minimisation
@@ -634,13 +677,14 @@ class NetworkRVE:
         if want.tangent:
             symmetric = self.rotation != "chord"
             out = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta, eq=eq,
-                           inertia=symmetric)
+                           inertia=True)
             dxi, dfb, g, cond_ok = out[:4]
             eq.converged &= cond_ok
             eq.factors = None                   # the factorisations are not needed any more
-            # stability (energy-based models): K_ii positive definite. The chord force is not
-            # conservative: no energy minimum to test, so no claim is made (None).
-            stable = (out[4] == 0) if symmetric else None
+            # stability: K_ii positive definite (energy-based models: a minimum of the
+            # energy); the chord force is not conservative: every pivot of its LDU positive,
+            # the test of the stabilised Newton (docs/theory.md §6)
+            stable = out[4] == 0
             eq.saddles_left = 0
             if symmetric and self.leave_saddles:
                 x, dxi, dfb, g, stable = self._leave_saddles(eq, x, M, cap, dcap, dxi, dfb, g,

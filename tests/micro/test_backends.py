@@ -152,8 +152,11 @@ def test_batched_factorisation_solves_and_counts_inertia(rotation):
             expect = [int(np.sum(np.linalg.eigvalsh(topo.block_matrix("ii", K[p]).toarray()) < 0))
                       for p in range(n)]
             assert neg.tolist() == expect
-        else:
-            assert np.all(lu.negative_pivots() == -1)      # no inertia for the chord model
+        else:   # the chord model's LDU: its pivot signs are those of the reference's LU
+            # (SuperLU's U diagonal, where it took no off-diagonal pivot)
+            ref = mechs["numpy"].factorize(K.copy()).negative_pivots()
+            known = ref >= 0
+            assert known.any() and np.array_equal(lu.negative_pivots()[known], ref[known])
         # a subset of points solved alone gives the same as in the batch (to round-off: few
         # points take the scalar loops, many the vectorised ones)
         sub = np.arange(n)[::2]

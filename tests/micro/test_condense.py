@@ -96,8 +96,7 @@ def test_stability_of_a_compressed_straight_fibril():
     """Two segments in a line, the middle node free. Compressed (λ = 0.97: T = -6.5 with the
     default law) the straight state is an equilibrium by symmetry; its lateral stiffness is
     2T/ℓ = -26.8 (ℓ = 0.485) plus the angular spring's K (2/ℓ)² = 17 K: unstable with K = 0
-    and K = 1, stable with K = 10. In tension it is stable with K = 0. The chord model makes
-    no stability claim (not conservative)."""
+    and K = 1, stable with K = 10. In tension it is stable with K = 0."""
     F = np.array([np.diag([0.97, 1.0]), np.diag([1.05, 1.0])])
     out = {}
     for K in (0.0, 1.0, 10.0):
@@ -109,8 +108,11 @@ def test_stability_of_a_compressed_straight_fibril():
     assert out[0.0].tolist() == [False, True]
     assert out[1.0].tolist() == [False, True]
     assert out[10.0].tolist() == [True, True]
+    # the chord model (not conservative) is judged by the pivots of its LDU: the fibril in
+    # tension is stable
     m = NetworkRVE(chain(2), angular=AngularSpring(K=1.0), rotation="chord", cap=None)
-    assert m.evaluate(Kinematics(F), m.initial_state(2), Want(tangent=True)).stable is None
+    r = m.evaluate(Kinematics(F), m.initial_state(2), Want(tangent=True))
+    assert r.stable is not None and r.converged[1] and r.stable[1]
 
 
 def test_stable_reported_on_a_generated_network_in_tension():

@@ -216,12 +216,14 @@ def test_minimize_solver_replaces_an_invalid_predicted_start_by_the_mapped_guess
 
 def test_solver_option_is_checked():
     net = generated(60, seed=2)
-    with pytest.raises(Exception, match="solver: expected 'auto', 'newton' or 'minimize', got 'lbfgs'"):
+    with pytest.raises(Exception, match="solver: expected 'auto', 'newton', 'minimize' or 'stabilized', got 'lbfgs'"):
         NetworkRVE(net, rotation="energy", solver="lbfgs")
-    # the default: the descent where there is an energy, Newton for the chord model
+    # the default: the descent where there is an energy, the stabilised Newton for the chord
+    # model
     assert NetworkRVE(net, rotation="energy").solver == "minimize"
     assert NetworkRVE(net, rotation="none").solver == "minimize"
-    assert NetworkRVE(net, rotation="chord").solver == "newton"
+    assert NetworkRVE(net, rotation="chord").solver == "stabilized"
+    assert NetworkRVE(net, rotation="energy", solver="stabilized").solver == "stabilized"
     assert create_model("network", generate=dict(fibrils=60, seed=2), rotation="energy").solver == "minimize"
     with pytest.raises(Exception, match="chord model"):
         NetworkRVE(net, rotation="chord", solver="minimize")
