@@ -17,7 +17,9 @@ Network parameters (for "network" and "affine"):
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
   points by the stable state energy minimisation finds next to them; default false), ``solver``
   ("auto" | "minimize" | "newton", network only: the first solve of each evaluation; "auto",
-  the default, is "minimize" for an energy-based rotation and "newton" for the chord model).
+  the default, is "minimize" for an energy-based rotation and "newton" for the chord model),
+  ``backend`` ("auto" | "numba" | "numpy", network only: the compiled engine or the numpy
+  reference; "auto", the default, is numba where it imports, see :mod:`~.backend`).
 """
 from __future__ import annotations
 
@@ -158,7 +160,7 @@ def _no_free_node(net, where="network"):
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
                      averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
-                     solver="auto", base_dir=None):
+                     solver="auto", backend="auto", base_dir=None):
     from .rve import NetworkRVE
 
     net, _ = build_network(network, generate, clean, base_dir)
@@ -172,7 +174,8 @@ def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6
                       newton=_newton_options(newton),
                       q_form=_p.choice("q_form", q_form, ("objective", "paper")),
                       leave_saddles=_p.flag("leave_saddles", leave_saddles),
-                      solver=_p.choice("solver", solver, ("auto", "minimize", "newton")))
+                      solver=_p.choice("solver", solver, ("auto", "minimize", "newton")),
+                      backend=_p.choice("backend", backend, ("auto", "numba", "numpy")))
 
 
 def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
