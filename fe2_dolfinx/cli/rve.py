@@ -129,6 +129,8 @@ def _check(args) -> dict:
         c["merge_tol"] = _float("--merge-tol", args.merge_tol, what="a distance >= 0 (RVE units)",
                                 ok=lambda v: v >= 0)
     c["clean"] = not args.no_clean
+    if args.output is None:
+        raise InputError("-o/--output: expected the output folder, got none")
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise InputError(f"-o/--output: expected a folder, got the file {args.output}")
@@ -244,11 +246,39 @@ def _plot(path: Path, c, records, net, last_positions):
     fig.savefig(path, bbox_inches="tight")
 
 
+def _replay(args: argparse.Namespace) -> int:
+    """``fe2 rve --replay FILE``: evaluate a saved point again, with the solvers' trace."""
+    import numpy as np
+
+    from ..micro.replay import run_replay
+
+    logging.getLogger("fe2_dolfinx.micro.equilibrium").setLevel(logging.DEBUG)
+    model, rec, r = run_replay(args.replay)
+    out = {"file": str(args.replay), "model": rec["spec"], "note": rec["note"],
+           "F": np.asarray(rec["F"]).tolist(),
+           "H": None if rec["H"] is None else np.asarray(rec["H"]).tolist(),
+           "converged": bool(r.converged[0]), "iterations": int(r.iterations[0]),
+           "residual": float(r.residual[0]),
+           "stable": None if r.stable is None else bool(r.stable[0]),
+           "failure": None if r.failure is None else str(r.failure[0]),
+           "P": r.P[0].tolist(), "info": r.info}
+    if args.output:
+        o = Path(args.output)
+        o.mkdir(parents=True, exist_ok=True)
+        _write_json(o / "replay.json", dict(out, provenance=provenance({"replay": str(args.replay)})))
+        print(f"wrote {o / 'replay.json'}")
+    print(json.dumps(out, indent=1, default=str))
+    ok = out["converged"] and out["stable"] is not False
+    return 0 if ok else 1
+
+
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..micro.loadpath import LoadPathOptions, node_positions, run_load_path
 
+    if args.replay is not None:
+        return _replay(args)
     c = _check(args)
     out = Path(c["output"])
     net, report = _network(c)
@@ -352,7 +382,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--backend", default="auto", choices=("auto", "numba", "numpy"),
                    help="micro engine: compiled (numba, the default where it imports) or the "
                         "numpy reference")
-    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    p.add_argument("-o", "--output", default=None, metavar="OUTDIR",
+                   help="output folder (required, except with --replay)")
+    p.add_argument("--replay", default=None, metavar="FILE.npz",
+                   help="evaluate a saved failed micro point again (a replay file written by "
+                        "an FE² run or benchmarks/hard_cases.py) and print its outcome with the "
+                        "solvers' trace; every other option is ignored")
     p.add_argument("--save-positions", action="store_true",
                    help="also write OUTDIR/positions.npz (node positions per step)")
     p.add_argument("--plot", action="store_true",

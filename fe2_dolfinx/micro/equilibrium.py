@@ -688,18 +688,30 @@ def _factorize(A, diag_pivot_thresh: float = DIAG_PIVOT_THRESH, order: str = "MM
                      options=dict(SymmetricMode=True))
 
 
-def _negative_pivots(lu, n_blocks: int, nf: int) -> np.ndarray:
-    """Negative eigenvalues of each diagonal block of a factorised symmetric block-diagonal
-    matrix (Sylvester's law of inertia: with symmetric pivoting, P A Pᵀ = L D Lᵀ with
-    D = diag(U)); −1 for a block in which an off-diagonal pivot was taken (inertia unknown).
+#: a pivot counts as positive only above this fraction of its matrix's largest diagonal entry:
+#: a zero-energy (floppy) mode gives a pivot of round-off size and either sign, which must not
+#: decide a stability verdict (nor depend on the batch, where the compiled backend's loops
+#: round differently for few and many points); the physical pivots of a soft network are
+#: 1e-8 of the largest and more (500 fibrils, K = 0.005: 8 against 3e8)
+PIVOT_TOL = 1e-13
+
+
+def _negative_pivots(lu, n_blocks: int, nf: int, scale=None) -> np.ndarray:
+    """Non-positive pivots of each diagonal block of a factorised symmetric block-diagonal
+    matrix: its negative (and zero) eigenvalues by Sylvester's law of inertia (with symmetric
+    pivoting, P A Pᵀ = L D Lᵀ with D = diag(U)); −1 for a block in which an off-diagonal pivot
+    was taken (inertia unknown). A pivot is positive above ``PIVOT_TOL · scale``.
 
     Args:
         lu: SuperLU object of the block-diagonal matrix (n_blocks blocks of size nf).
+        scale: (n_blocks,) each block's largest |diagonal entry| (default 0: the sign alone).
     """
     pc = lu.perm_c
     orig = np.empty_like(pc)
     orig[pc] = np.arange(len(pc))
-    neg = np.bincount(orig // nf, weights=lu.U.diagonal() < 0, minlength=n_blocks).astype(int)
+    blk = orig // nf
+    tol = 0.0 if scale is None else PIVOT_TOL * np.asarray(scale)[blk]
+    neg = np.bincount(blk, weights=lu.U.diagonal() <= tol, minlength=n_blocks).astype(int)
     unknown = np.unique(np.flatnonzero(lu.perm_r != pc) // nf)
     neg[unknown] = -1
     return neg
@@ -738,6 +750,7 @@ class BlockLU:
         # (seen at every Gauss point of Case 2 while the smallest eigenvalue was +0.94).
         thresh = DIAG_PIVOT_THRESH if topo.rotation == "chord" else 0.0
         self.lu = _factorize(At, diag_pivot_thresh=thresh, order="NATURAL")
+        self.scale = np.max(np.abs(vals[:, topo.diag_ii]), axis=1, initial=0.0)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve K_ii x = rhs for every point: rhs (n, nf) or (n, nf, m), same shape out."""
@@ -749,8 +762,9 @@ class BlockLU:
         return out.reshape(shape)
 
     def negative_pivots(self) -> np.ndarray:
-        """(n,) negative eigenvalues of each block (symmetric blocks), −1 where unknown."""
-        return _negative_pivots(self.lu, self.n, self.nf)
+        """(n,) non-positive pivots of each block (symmetric blocks: negative and zero
+        eigenvalues), −1 where unknown."""
+        return _negative_pivots(self.lu, self.n, self.nf, self.scale)
 
 
 class SuperLUBatch:
@@ -1197,6 +1211,10 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept) -> Equilibriu
             break
         dx, have, nf = _shifted_directions(mech, Kl, g, active, mu, kscale, opts, factors)
         nfact += nf
+        if log.isEnabledFor(logging.DEBUG) and len(active) <= 4:
+            log.debug("%s it %d: residual %s, shift %s", accept, it,
+                      np.array2string(res[active], precision=3),
+                      np.array2string(mu[active], precision=1))
         its[active] += 1
         dx *= mech.step_scale(xf[active], dx, opts, thr[active])[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)

@@ -317,6 +317,8 @@ class BatchedLDL:
         self.D = np.empty((sym.n, npts))
         self.Dinv = np.empty((sym.n, npts))
         self.singular = np.zeros(npts, np.bool_)
+        self.scale = (np.max(np.abs(vals[:, offset + sym.pos_diag]), axis=1, initial=0.0)
+                      if npts and sym.n else np.zeros(npts))
         if npts and sym.n:
             _numeric(np.ascontiguousarray(vals), int(offset), sym.up_ptr, sym.up_idx, sym.pos_up,
                      sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li, sym.sched_ptr, sym.sched_col,
@@ -343,11 +345,14 @@ class BatchedLDL:
         return out.reshape(shape)
 
     def negative_pivots(self) -> np.ndarray:
-        """(npts,) negative entries of D (−1 for a singular point or non-finite values). For a
-        symmetric matrix: its negative eigenvalues (Sylvester). For the LDU of a non-symmetric
-        one: negative pivots, zero when every leading principal minor (in the fill-reducing
-        order) is positive; for the chord model's nearly symmetric Jacobian this is the
-        stability test used (``docs/theory.md`` §6)."""
-        neg = np.sum(self.D < 0, axis=0).astype(int)
+        """(npts,) non-positive entries of D (−1 for a singular point or non-finite values); a
+        pivot is positive above ``equilibrium.PIVOT_TOL`` times the point's largest |diagonal
+        entry| (a floppy mode's pivot is round-off of either sign). For a symmetric matrix: its
+        negative and zero eigenvalues (Sylvester). For the LDU of a non-symmetric one: zero when
+        every leading principal minor (in the fill-reducing order) is positive; for the chord
+        model's nearly symmetric Jacobian this is the stability test used
+        (``docs/theory.md`` §6)."""
+        from .equilibrium import PIVOT_TOL
+        neg = np.sum(self.D <= PIVOT_TOL * self.scale[None, :], axis=0).astype(int)
         neg[self.singular | ~np.all(np.isfinite(self.D), axis=0)] = -1
         return neg

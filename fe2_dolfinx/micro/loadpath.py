@@ -119,6 +119,9 @@ class StepRecord:
         lateral_stretch, lateral_iterations, lateral_residual: uniaxial only (else None):
             λ_y, lateral Newton iterations in the last sub-step, and P_yy.
         barrier_segments: segments in the compression barrier (network only, else None).
+        stable: whether the equilibrium is stable (None where the model does not say).
+        failure: why the step failed or is unstable ("" where fine; None where the model
+            does not say).
         positions: (n_nodes, 2) equilibrium node positions (when asked; not in :meth:`as_dict`).
         stretch: (m,) segment stretches (when asked; not in :meth:`as_dict`).
     """
@@ -145,6 +148,8 @@ class StepRecord:
     lateral_iterations: int | None = None
     lateral_residual: float | None = None
     barrier_segments: int | None = None
+    stable: bool | None = None
+    failure: str | None = None
     positions: np.ndarray | None = field(default=None, repr=False)
     stretch: np.ndarray | None = field(default=None, repr=False)
 
@@ -354,6 +359,10 @@ def _record(step, t, s, F, r: MicroResponse, *, ok, seconds, substeps, halvings,
         rec.lateral_residual = float(r.P[0, 1, 1])
     if "barrier_segments" in ex:
         rec.barrier_segments = int(np.asarray(ex["barrier_segments"])[0])
+    if r.stable is not None:
+        rec.stable = bool(r.stable[0])
+    if r.failure is not None:
+        rec.failure = str(r.failure[0])
     if keep_pos:
         rec.positions = node_positions(model, F, r.state)
     if keep_str and "stretch" in ex:

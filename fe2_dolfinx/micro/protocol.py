@@ -145,6 +145,9 @@ class MicroResponse:
         dQdH: (n, 2, 2, 2, 2) or None, ``dQdH[p, i, k, L, M] = dQ_i / dH_kLM``.
         stable: (n,) bool or None, whether the equilibrium found is stable (where the model
             can tell and it was asked for); None if not assessed.
+        failure: (n,) str array or None: why a point failed or is unstable ("" where fine;
+            for example "stalled residual", "iteration cap", "invalid state: a segment passed
+            its angular neighbour", "lost stability"); None if the model does not say.
         extras: dict of point-major diagnostic arrays (for example ``"Omega"`` (n, 2, 2),
             ``"gamma"``, ``"gamma_xx"``, ``"gamma_yy"``, ``"phi"`` (n,), ``"cauchy"`` (n, 2, 2)).
         info: dict of scalars about the call (timings, counts) for logging and provenance.
@@ -161,6 +164,7 @@ class MicroResponse:
     dPdH: np.ndarray | None = None
     dQdH: np.ndarray | None = None
     stable: np.ndarray | None = None
+    failure: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
 

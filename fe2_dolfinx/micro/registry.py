@@ -53,7 +53,15 @@ def create_model(name: str, **params) -> MicroModel:
     """Build the micro model registered as ``name`` from plain parameters."""
     if name not in _REGISTRY:
         raise InputError(f"micro model {name!r}: unknown; expected one of {available_models()}")
-    return _REGISTRY[name](**params)
+    model = _REGISTRY[name](**params)
+    # how to build it again (replay files, run records): the name and the plain parameters
+    spec = {"name": name, "params": {k: (str(Path(v).resolve()) if k == "base_dir" and v else v)
+                                     for k, v in params.items()}}
+    try:
+        model.spec = spec
+    except (AttributeError, TypeError):     # a frozen or slotted model: no spec kept
+        pass
+    return model
 
 
 def _check_keys(where: str, params: dict, allowed) -> None:

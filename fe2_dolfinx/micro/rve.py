@@ -96,6 +96,27 @@ def drive_modes(Y: np.ndarray, l: float, with_H: bool) -> np.ndarray:
     return M.reshape(2 * nb, m)
 
 
+def _failure_reasons(eq, stable, opts) -> np.ndarray:
+    """(n,) why each point failed ("" where it converged to a stable state): an invalid state
+    (NaN forces: a segment passed its angular neighbour at every attempt), a stalled residual
+    (no acceptable step: the shift grew past 1e12), the iteration cap, or lost stability (a
+    converged point whose Jacobian has a negative pivot). The compression barrier's segments
+    are named where they act."""
+    n = len(eq.converged)
+    out = np.full(n, "", dtype=object)
+    mu = np.zeros(n) if eq.mu is None else eq.mu
+    bad = ~eq.converged
+    out[bad & ~np.isfinite(eq.residual)] = "invalid state: a segment passed its angular neighbour"
+    out[bad & np.isfinite(eq.residual) & (mu >= 1e12)] = "stalled residual"
+    out[bad & np.isfinite(eq.residual) & (mu < 1e12)] = "iteration cap"
+    if stable is not None:
+        out[eq.converged & ~stable] = "lost stability"
+    hit = (out != "") & (eq.barrier > 0)
+    out[hit] = [f"{r}; {b} segment(s) in the compression barrier"
+                for r, b in zip(out[hit], eq.barrier[hit])]
+    return out
+
+
 def _concatenate(parts: list) -> MicroResponse:
     """One response from the responses of consecutive point batches."""
     def cat(vals):
@@ -104,7 +125,7 @@ def _concatenate(parts: list) -> MicroResponse:
                         converged=cat([r.converged for r in parts]),
                         iterations=cat([r.iterations for r in parts]),
                         residual=cat([r.residual for r in parts]))
-    for k in ("dPdF", "Q", "dQdF", "dPdH", "dQdH", "stable"):
+    for k in ("dPdF", "Q", "dQdF", "dPdH", "dQdH", "stable", "failure"):
         setattr(out, k, cat([getattr(r, k) for r in parts]))
     out.extras = {k: np.concatenate([r.extras[k] for r in parts]) for k in parts[0].extras}
     st = [r.state for r in parts]
@@ -697,6 +718,7 @@ class NetworkRVE:
         resp = MicroResponse(P=P, state=None, converged=eq.converged, iterations=eq.iterations,
                              residual=eq.residual)
         resp.stable = stable
+        resp.failure = _failure_reasons(eq, stable, self.newton)
         m = None if M is None else M.shape[1]
         if want.tangent:
             dfb4 = dfb.reshape(n, -1, 2, m)
