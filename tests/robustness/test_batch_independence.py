@@ -4,14 +4,13 @@ The micro engine evaluates a batch of points together; under MPI a batch holds t
 one rank, so a point's batch depends on the rank count. This checks, on the kind of network
 where a coupling shows first (K = 0, rotation "none": near-zero stiffness eigenvalues, whose
 sign decides the stability verdict), that P and the stability verdict of every point are the
-same bit for bit, alone, in one batch of 12 and in batches of 8 + 4 and 5 + 7.
+same alone, in one batch of 12 and in batches of 8 + 4 and 5 + 7.
 
-The numpy reference backend passes. The compiled backend (numba, ``micro/ldl.py``) does not:
-in batches of 8 or more points (its vectorised loops over points) P differs from the point
-alone at 1e-13 and the stability verdict of some points flips. That is the size of the change
-a 1e-15 perturbation of F makes (measured: it flips 1-2 of 16 points' verdicts, P to 1e-13), so
-it is round-off meeting ill-posed points, but it makes ``micro_unstable`` depend on the rank
-count. Marked as a known defect (strict: the test fails once it is fixed, to drop the mark).
+The stability verdict must be identical with both backends. P: bit for bit with the numpy
+reference; the compiled backend (numba) rounds a point differently in its vectorised loops
+over points (batches of 8 or more) than alone: measured 6e-13 relative here, so P is compared
+to 1e-11 relative (about 50x that, 5e4 machine epsilons). (Before the pivot threshold of the
+LDLᵀ verdict, ``PIVOT_TOL``, that round-off also flipped the verdict of 1 of 12 points here.)
 """
 from __future__ import annotations
 
@@ -25,18 +24,17 @@ from fe2_dolfinx.micro.registry import create_model
 
 
 def _backends():
-    out = [pytest.param("numpy", id="numpy")]
+    out = [pytest.param("numpy", 0.0, id="numpy")]
     try:
         import numba  # noqa: F401
-        out.append(pytest.param("numba", id="numba", marks=pytest.mark.xfail(
-            strict=True, reason="compiled backend: a point's round-off depends on its batch")))
+        out.append(pytest.param("numba", 1e-11, id="numba"))
     except ImportError:                                    # pragma: no cover
         pass
     return out
 
 
-@pytest.mark.parametrize("backend", _backends())
-def test_batch_composition_does_not_change_a_point(backend):
+@pytest.mark.parametrize("backend,rtol", _backends())
+def test_batch_composition_does_not_change_a_point(backend, rtol):
     m = create_model("network", generate={"fibrils": 40, "kappa": 0.0, "seed": 3}, K=0.0,
                      rotation="none", averaging_length=0.1)
     m = dataclasses.replace(m, backend=backend, batch_size=None)
@@ -63,4 +61,7 @@ def test_batch_composition_does_not_change_a_point(backend):
     for groups in ([np.arange(n)], [np.arange(8), np.arange(8, n)], [np.arange(5), np.arange(5, n)]):
         P, stable = run(groups)
         np.testing.assert_array_equal(stable, alone[1])
-        np.testing.assert_array_equal(P, alone[0])
+        if rtol == 0.0:
+            np.testing.assert_array_equal(P, alone[0])
+        else:
+            np.testing.assert_allclose(P, alone[0], rtol=0, atol=rtol * np.abs(alone[0]).max())
