@@ -2,7 +2,8 @@
 
 Prints the versions that matter (Python, dolfinx, ufl, basix, ffcx, PETSc and petsc4py with the
 direct solvers PETSc offers, the MPI library and mpi4py, numpy, scipy, gmsh, meshio, ...), the
-JIT cache location, the MPI rank count and the project's git commit. Under ``mpirun -n 2`` every
+JIT cache location, the MPI rank count, the project's git commit and the micro models a scene
+can name (built-in, and those installed plug-ins declare, with their package and version). Under ``mpirun -n 2`` every
 rank runs the checks and rank 0 prints. Exits with 1 when something required is missing, naming
 the Debian package that provides it (``dolfinx missing: apt-get install python3-dolfinx``).
 
@@ -310,6 +311,39 @@ def _jit_checks(report: Report, mods: dict[str, Any]) -> None:
                      error="" if cc else "the form compiler's JIT needs a C compiler"))
 
 
+def _model_checks(report: Report) -> None:
+    """The micro models a scene can name: built-ins and installed plug-ins (entry points of
+    ``fe2_dolfinx.micro_models``), each plug-in loaded once to see that it imports."""
+    try:
+        from ..micro import registry
+    except Exception as exc:  # noqa: BLE001 - numpy/scipy missing: reported above
+        report.add(Check("micro models", False, required=False, error=f"{type(exc).__name__}: {exc}"))
+        return
+    models = registry.list_models()
+    builtin = [p for p in models if p.source == "built-in"]
+    report.add(Check("micro models", True, " ".join(p.name for p in builtin),
+                     detail=f"built-in ({builtin[0].package} {builtin[0].version})" if builtin else "",
+                     required=False))
+    info = []
+    for p in models:
+        if p.source == "built-in":
+            info.append({**p.as_dict(), "loads": True})
+            continue
+        try:
+            registry.load_factory(p.name)
+            err = ""
+        except Exception as exc:  # noqa: BLE001 - a broken plug-in is a warning, not a crash
+            err = str(exc)
+        info.append({**p.as_dict(), "loads": not err, "error": err})
+        report.add(Check(f"model {p.name}", not err, f"{p.package} {p.version}",
+                         detail=f"{p.target} ({p.source})", required=False, error=err))
+    for p in registry.shadowed_plugins():
+        report.add(Check(f"model {p.name}", False, f"{p.package} {p.version}", detail=p.target,
+                         required=False, error="not used: a built-in model has this name"))
+    report.info["micro_models"] = info
+    report.info["micro_model_group"] = registry.ENTRY_POINT_GROUP
+
+
 def _git_info() -> dict[str, Any]:
     root = Path(__file__).resolve().parents[2]
     info: dict[str, Any] = {"root": str(root), "commit": os.environ.get("FE2_GIT_COMMIT") or None,
@@ -337,6 +371,7 @@ def collect() -> Report:
     _petsc_checks(report, mods)
     _mpi_checks(report, mods)
     _jit_checks(report, mods)
+    _model_checks(report)
     debs = _deb_versions(sorted(set(_DEB_OF.values())))
     for c in report.checks:
         c.deb_version = debs.get(_DEB_OF.get(c.name, ""), "")

@@ -1,6 +1,7 @@
 """``fe2 run SCENE.toml``: run an FE² scene (also under ``mpirun -n P fe2 run ...``).
 
     fe2 run SCENE [--set KEY=VALUE ...] [--out DIR] [--check] [--resume RUN]
+                  [--allow-import-paths]
 
 SCENE is a scene file or the name of a packaged scene (``fe2 run case2_small``). ``--set``
 overrides any scene key before validation (TOML values: ``--set mesh.divisions=[9,15]``,
@@ -8,6 +9,9 @@ overrides any scene key before validation (TOML values: ``--set mesh.divisions=[
 models) without running. The scene is validated completely before any FE work starts.
 ``--resume RUN`` goes on from the checkpoint (``checkpoint.npz``, written after every accepted
 step) of an earlier run of the same scene, into a new ``--out`` folder.
+``--allow-import-paths`` lets a region name its model as ``module:factory``: that imports and
+runs code the scene chose, so use it for scenes you trust only (installed plug-ins need no flag:
+they are found by entry point, ``docs/plugins.md``).
 """
 from __future__ import annotations
 
@@ -33,13 +37,19 @@ def add_parser(subparsers) -> None:
     p.add_argument("--resume", default=None, metavar="RUN",
                    help="continue from the checkpoint of an earlier run of this scene (its "
                         "folder or checkpoint.npz); --out must be a new folder")
+    p.add_argument("--allow-import-paths", action="store_true",
+                   help="trust the scene: accept models named 'module:factory' (runs that "
+                        "code); installed plug-ins need no flag")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..scenes import load_scene
 
-    scene = load_scene(args.scene, args.overrides)          # SceneError before any work
+    scene = load_scene(args.scene, args.overrides,         # SceneError before any work
+                       allow_import_paths=args.allow_import_paths)
+    if scene.tables["mesh"]["type"] == "gmsh":
+        scene.mesh_file()                                    # a missing mesh file, too
     if args.check:
         log.info("scene %s: valid (%d regions, %d bcs)", scene.name, len(scene.regions),
                  len(scene.bcs))

@@ -1,9 +1,29 @@
 """Names -> micro models, for scene files and command lines (meshio-style registry).
 
 ``create_model(name, **params)`` builds a model from plain (TOML/JSON) parameters; unknown names
-and keys raise :class:`~fe2_dolfinx.errors.InputError` naming them. Users register their own
-models with :func:`register_model`. The table is filled at import with "network", "affine" and
-"neo-hookean".
+and keys raise :class:`~fe2_dolfinx.errors.InputError` naming them. A model name comes from one
+of three places (``docs/plugins.md``):
+
+1. **Built-in**: "network", "affine" and "neo-hookean", filled at import.
+2. **Installed plug-ins**: entry points of the group :data:`ENTRY_POINT_GROUP`
+   (``fe2_dolfinx.micro_models``), ``name = "module:factory"`` in the plug-in's
+   ``pyproject.toml``. They are listed from the installed packages' metadata
+   (:mod:`importlib.metadata`) and imported only when a scene uses them. A plug-in cannot
+   replace a built-in name (it is skipped, with a warning); two packages declaring the same
+   name make that name an error naming both.
+3. **At run time**: :func:`register_model` (Python code: demos, tests, notebooks).
+
+A scene may also name ``"module:factory"`` directly: that imports and runs code the scene's
+author chose, so it is refused unless the caller passes ``allow_import_paths=True`` (the command
+line: ``fe2 run --allow-import-paths``). Treat such a scene as a program. Entry points are the
+main road.
+
+Factories: ``factory(**params) -> MicroModel``, with ``params`` the scene's
+``[regions.params]`` table. **Path settings**: a factory lists the keys whose values are file
+paths in an attribute ``path_params`` (a tuple of key names; a dotted name reaches into a nested
+table, ``"law.file"``). Relative paths there are resolved from ``base_dir`` (the scene's folder)
+before the factory is called, for every model, built-in or not. :func:`model_provider` says
+which package (and version) provides a name; ``run.json`` records it per region.
 
 Network parameters (for "network" and "affine"):
 
@@ -21,37 +41,318 @@ Network parameters (for "network" and "affine"):
 """
 from __future__ import annotations
 
+import copy
+import importlib
 import logging
-from dataclasses import fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
+from .. import __version__
 from ..errors import InputError
 from .protocol import MicroModel
 
 log = logging.getLogger(__name__)
 
-__all__ = ["register_model", "create_model", "available_models", "build_network"]
+__all__ = ["register_model", "create_model", "available_models", "build_network",
+           "model_provider", "list_models", "load_factory", "resolve_path_params",
+           "refresh_plugins", "ModelProvider", "ENTRY_POINT_GROUP"]
 
-_REGISTRY: dict[str, Callable[..., MicroModel]] = {}
+#: the entry-point group installed packages declare their micro models in
+ENTRY_POINT_GROUP = "fe2_dolfinx.micro_models"
+
+_PROJECT = "fe2-dolfinx"
+
+
+@dataclass(frozen=True)
+class ModelProvider:
+    """Where a micro model name comes from (recorded per region in ``run.json``).
+
+    Attributes:
+        name: the name a scene gives in ``[[regions]] model``.
+        source: "built-in", "entry point" (an installed plug-in), "registered"
+            (:func:`register_model` at run time) or "import path" (a trusted scene's
+            ``module:factory``).
+        target: the factory as ``module:attribute``.
+        package: the installed distribution that provides it (None: not known, e.g. a
+            module on ``PYTHONPATH``).
+        version: that distribution's version (None where unknown).
+    """
+
+    name: str
+    source: str
+    target: str
+    package: str | None = None
+    version: str | None = None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class _Entry:
+    provider: ModelProvider
+    factory: Callable[..., MicroModel] | None = None
+    entry_point: Any = None            # importlib.metadata.EntryPoint, loaded on first use
+    error: str | None = None           # a name two packages declare: an error when used
+
+
+# built-ins and run-time registrations (name -> entry); plug-ins are scanned lazily
+_REGISTRY: dict[str, _Entry] = {}
+_PLUGINS: dict[str, _Entry] | None = None
+_SHADOWED: list[ModelProvider] = []
+
+
+def _target(obj) -> str:
+    return f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', repr(obj))}"
+
+
+def _distribution_of_module(module: str) -> tuple[str | None, str | None]:
+    """(distribution, version) that installed the top-level package of ``module``."""
+    from importlib import metadata
+    top = module.split(".")[0]
+    if top == "fe2_dolfinx":
+        return _PROJECT, __version__
+    try:
+        names = metadata.packages_distributions().get(top) or []
+    except Exception:  # noqa: BLE001 - broken metadata of some other package: unknown
+        names = []
+    if not names:
+        return None, None
+    try:
+        return names[0], metadata.version(names[0])
+    except metadata.PackageNotFoundError:
+        return names[0], None
 
 
 def register_model(name: str, factory: Callable[..., MicroModel], *, overwrite: bool = False) -> None:
-    """Register ``factory(**params) -> MicroModel`` under ``name``."""
+    """Register ``factory(**params) -> MicroModel`` under ``name`` (at run time).
+
+    ``factory.path_params`` (optional tuple of key names) lists its path-valued settings (see
+    the module docstring). A name of a built-in or an earlier registration raises
+    :class:`InputError` unless ``overwrite``; a registered name hides a plug-in of that name.
+    """
+    _check_name(name)
+    if not callable(factory):
+        raise InputError(f"register_model({name!r}): expected a callable factory, got {factory!r}")
     if name in _REGISTRY and not overwrite:
-        raise InputError(f"micro model {name!r} is already registered")
-    _REGISTRY[name] = factory
+        raise InputError(f"micro model {name!r} is already registered "
+                         f"({_REGISTRY[name].provider.source}, {_REGISTRY[name].provider.target})")
+    _REGISTRY[name] = _Entry(ModelProvider(name, "registered", _target(factory)), factory)
+
+
+def _check_name(name) -> None:
+    if not isinstance(name, str) or not name or ":" in name:
+        raise InputError(f"micro model name: expected a non-empty string without ':' "
+                         f"(':' marks an import path), got {name!r}")
+
+
+def _register_builtin(name: str, factory) -> None:
+    _REGISTRY[name] = _Entry(ModelProvider(name, "built-in", _target(factory), _PROJECT,
+                                           __version__), factory)
+
+
+def refresh_plugins() -> None:
+    """Forget the scanned entry points (the next look-up scans the installed packages again)."""
+    global _PLUGINS
+    _PLUGINS = None
+
+
+def _plugins() -> dict[str, _Entry]:
+    """Entry points of :data:`ENTRY_POINT_GROUP`, by name (scanned once, nothing imported)."""
+    global _PLUGINS
+    if _PLUGINS is not None:
+        return _PLUGINS
+    from importlib import metadata
+    found: dict[str, list] = {}
+    try:
+        eps = metadata.entry_points(group=ENTRY_POINT_GROUP)
+    except Exception as exc:  # noqa: BLE001 - some package's broken metadata must not stop us
+        log.warning("micro model plug-ins: reading the installed packages' entry points "
+                    "failed: %s", exc)
+        eps = ()
+    for ep in eps:
+        found.setdefault(ep.name, []).append(ep)
+    out: dict[str, _Entry] = {}
+    _SHADOWED.clear()
+    for name, group in sorted(found.items()):
+        provs = []
+        group.sort(key=lambda ep: str(getattr(getattr(ep, "dist", None), "name", "")))
+        for ep in group:
+            dist = getattr(ep, "dist", None)
+            provs.append(ModelProvider(name, "entry point", ep.value,
+                                       dist.metadata["Name"] if dist is not None else None,
+                                       dist.version if dist is not None else None))
+        if name in _REGISTRY and _REGISTRY[name].provider.source == "built-in" or ":" in name:
+            _SHADOWED.extend(provs)
+            log.warning("micro model plug-in %r of %s: skipped (%s)", name, provs[0].package,
+                        "':' is not allowed in a name" if ":" in name else "a built-in's name")
+            continue
+        e = _Entry(provs[0], entry_point=group[0])
+        if len(group) > 1:
+            e.error = (f"micro model {name!r}: declared by several installed packages "
+                       f"({', '.join(f'{p.package} {p.version} ({p.target})' for p in provs)}); "
+                       f"uninstall all but one")
+        out[name] = e
+    _PLUGINS = out
+    return out
+
+
+def _lookup(name: str) -> _Entry | None:
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    return _plugins().get(name)
 
 
 def available_models() -> list[str]:
-    return sorted(_REGISTRY)
+    """The names a scene can use: built-ins, registered ones and installed plug-ins."""
+    return sorted(set(_REGISTRY) | set(_plugins()))
 
 
-def create_model(name: str, **params) -> MicroModel:
-    """Build the micro model registered as ``name`` from plain parameters."""
-    if name not in _REGISTRY:
-        raise InputError(f"micro model {name!r}: unknown; expected one of {available_models()}")
-    return _REGISTRY[name](**params)
+def list_models() -> list[ModelProvider]:
+    """Every model name with its provider (nothing is imported); plug-ins skipped for taking
+    a built-in's name are not listed (see :func:`shadowed_plugins`)."""
+    return [_lookup(n).provider for n in available_models()]
+
+
+def shadowed_plugins() -> list[ModelProvider]:
+    """Plug-in entry points that are not used because they take a built-in's name."""
+    _plugins()
+    return list(_SHADOWED)
+
+
+def _import_path(name: str):
+    mod, _, attr = name.partition(":")
+    if not mod or not attr:
+        raise InputError(f"micro model {name!r}: expected an import path 'module:factory'")
+    try:
+        obj = importlib.import_module(mod)
+    except ImportError as exc:
+        raise InputError(f"micro model {name!r}: cannot import module {mod!r}: {exc}") from exc
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise InputError(f"micro model {name!r}: module {mod!r} has no attribute "
+                             f"{attr!r}") from None
+    return obj
+
+
+def _unknown(name: str) -> InputError:
+    hint = ""
+    if "." in name and ":" not in name:
+        mod, attr = name.rsplit(".", 1)
+        hint = (f"; an import path is written 'module:factory' (here '{mod}:{attr}') and needs "
+                f"--allow-import-paths; an installed plug-in declares an entry point in the group "
+                f"{ENTRY_POINT_GROUP!r}")
+    return InputError(f"micro model {name!r}: unknown; expected one of {available_models()}{hint}")
+
+
+def load_factory(name: str, *, allow_import_paths: bool = False):
+    """The factory of ``name`` and its :class:`ModelProvider` (imports a plug-in on first use).
+
+    Raises:
+        InputError: unknown name; an import path without ``allow_import_paths``; a plug-in
+            that fails to import or that two packages declare.
+    """
+    if not isinstance(name, str) or not name:
+        raise InputError(f"micro model: expected a model name, got {name!r}")
+    if ":" in name:
+        if not allow_import_paths:
+            raise InputError(
+                f"micro model {name!r}: an import path runs code that the scene names; it is "
+                f"allowed only for a trusted scene (fe2 run --allow-import-paths, or "
+                f"allow_import_paths=True). Installed plug-ins declare their models as entry "
+                f"points in the group {ENTRY_POINT_GROUP!r} instead")
+        factory = _import_path(name)
+        if not callable(factory):
+            raise InputError(f"micro model {name!r}: expected a callable factory, got {factory!r}")
+        pkg, ver = _distribution_of_module(getattr(factory, "__module__", "") or name.split(":")[0])
+        return factory, ModelProvider(name, "import path", name, pkg, ver)
+    e = _lookup(name)
+    if e is None:
+        raise _unknown(name)
+    if e.error:
+        raise InputError(e.error)
+    if e.factory is None:
+        p = e.provider
+        try:
+            e.factory = e.entry_point.load()
+        except Exception as exc:  # noqa: BLE001 - any error in the plug-in's import
+            raise InputError(f"micro model {name!r} (entry point {p.target} of package "
+                             f"{p.package} {p.version}): failed to load: "
+                             f"{type(exc).__name__}: {exc}") from exc
+        if not callable(e.factory):
+            f, e.factory = e.factory, None
+            raise InputError(f"micro model {name!r} (entry point {p.target} of package "
+                             f"{p.package}): expected a callable factory, got {f!r}")
+    return e.factory, e.provider
+
+
+def model_provider(name: str, *, allow_import_paths: bool = True) -> ModelProvider:
+    """The provider of ``name`` (for an import path: from the module, which is imported)."""
+    if ":" in str(name):
+        return load_factory(name, allow_import_paths=allow_import_paths)[1]
+    e = _lookup(name)
+    if e is None:
+        raise _unknown(name)
+    p = e.provider
+    if p.source == "registered" and p.package is None:
+        pkg, ver = _distribution_of_module(p.target.split(":")[0])
+        p = ModelProvider(p.name, p.source, p.target, pkg, ver)
+    return p
+
+
+def resolve_path_params(factory, params: dict, base_dir) -> dict:
+    """``params`` with the factory's path settings made absolute from ``base_dir``.
+
+    ``factory.path_params`` lists the keys (dotted for nested tables). A relative string (or
+    each relative string of a list) there becomes ``base_dir / value``; ``~`` is expanded.
+    Returns a copy; ``params`` is not modified.
+    """
+    keys = getattr(factory, "path_params", ()) or ()
+    if isinstance(keys, str):
+        keys = (keys,)
+    params = copy.deepcopy(dict(params))
+    if base_dir is None:
+        return params
+
+    def fix(v):
+        if isinstance(v, str) and v:
+            p = Path(v).expanduser()
+            return str(p if p.is_absolute() else Path(base_dir) / p)
+        if isinstance(v, list):
+            return [fix(x) for x in v]
+        return v
+
+    for key in keys:
+        *parents, last = str(key).split(".")
+        node = params
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and last in node:
+            node[last] = fix(node[last])
+    return params
+
+
+def create_model(name: str, *, base_dir=None, allow_import_paths: bool = False,
+                 **params) -> MicroModel:
+    """Build the micro model ``name`` from plain parameters.
+
+    Args:
+        name: a built-in, registered or plug-in name, or (trusted scenes only) an import
+            path ``module:factory``.
+        base_dir: folder relative path settings (``factory.path_params``) are resolved from;
+            the scene's folder when called for a scene. None: left as given (relative to
+            the working directory).
+        allow_import_paths: accept ``module:factory`` names (executes the module's code).
+        **params: the factory's parameters.
+
+    Raises:
+        InputError: unknown name or key, bad value, a plug-in that cannot be loaded.
+    """
+    factory, _ = load_factory(name, allow_import_paths=allow_import_paths)
+    return factory(**resolve_path_params(factory, params, base_dir))
 
 
 def _check_keys(where: str, params: dict, allowed) -> None:
@@ -115,11 +416,11 @@ def _parse_cap(cap):
 def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                      rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
                      averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
-                     solver="auto", base_dir=None):
+                     solver="auto"):
     from .equilibrium import NewtonOptions
     from .rve import NetworkRVE
 
-    net, _ = build_network(network, generate, clean, base_dir)
+    net, _ = build_network(network, generate, clean)
     law, spring = _law_and_spring(alpha, beta, K, theta_barrier)
     newton = dict(newton or {})
     _check_keys("newton", newton, {f.name for f in fields(NewtonOptions)})
@@ -131,13 +432,13 @@ def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6
 
 def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
                     rotation="chord", cap="none", cap_offset=0.05, theta_barrier=0.01,
-                    averaging_length=1.0, newton=None, base_dir=None):
+                    averaging_length=1.0, newton=None):
     # K, rotation, cap_offset, theta_barrier and newton are accepted (and unused) so that a scene
     # can switch a region between "network" and "affine" by changing the name only.
     from .affine import AffineNetwork
     from .laws import ExponentialLaw
 
-    net, _ = build_network(network, generate, clean, base_dir)
+    net, _ = build_network(network, generate, clean)
     c = _parse_cap(cap)
     return AffineNetwork(net, law=ExponentialLaw(alpha=float(alpha), beta=float(beta)),
                          cap=None if c == "macro" else c, averaging_length=float(averaging_length))
@@ -145,10 +446,13 @@ def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.
 
 def _neo_hookean_factory(**params):
     from .analytic import NeoHookean
-    params.pop("base_dir", None)
     return NeoHookean(**params)
 
 
-register_model("network", _network_factory)
-register_model("affine", _affine_factory)
-register_model("neo-hookean", _neo_hookean_factory)
+# the network file is a path setting: resolved from the scene's folder (create_model)
+_network_factory.path_params = ("network",)
+_affine_factory.path_params = ("network",)
+
+_register_builtin("network", _network_factory)
+_register_builtin("affine", _affine_factory)
+_register_builtin("neo-hookean", _neo_hookean_factory)

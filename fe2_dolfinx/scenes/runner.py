@@ -114,9 +114,12 @@ def build_scene(scene: Scene, comm):
 
 
 def _scene_record(scene: Scene) -> dict:
+    from ..micro.registry import model_provider
     models = []
     for reg, m in zip(scene.regions, scene.models):
-        d = {"region": reg["name"], "model": reg["model"], "repr": repr(m)}
+        # which package (and version) provided the model: built-in, plug-in, import path
+        d = {"region": reg["name"], "model": reg["model"], "repr": repr(m),
+             "provider": model_provider(reg["model"]).as_dict()}
         net = getattr(m, "network", None)
         if net is not None and getattr(net, "meta", None):
             d["network_meta"] = net.meta

@@ -8,6 +8,7 @@ keys. Standard library only.
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -15,10 +16,12 @@ from pathlib import Path
 
 from ..errors import SceneError
 
+log = logging.getLogger(__name__)
+
 __all__ = ["Scene", "load_scene", "parse_scene", "apply_override", "SCHEMA", "MESH_DIR"]
 
-#: packaged meshes live beside the package, in the repository's meshes/ folder
-MESH_DIR = Path(__file__).resolve().parents[2] / "meshes"
+#: the packaged meshes: package data (fe2_dolfinx/meshes), found by any install
+MESH_DIR = Path(__file__).resolve().parents[1] / "meshes"
 
 _SIDES = ("left", "right", "bottom", "top")
 
@@ -160,7 +163,8 @@ SCHEMA = {
 REGION_KEYS = {"name": (_str, _REQ), "model": (_str, _REQ), "params": (_table, {}),
                "select": (_choice("all", "rest"), None),
                "box": (lambda w, v: _pair(w, v, lambda w2, x: _pair(w2, x, _num)), None),
-               "physical": (_str, None)}
+               "physical": (_str, None),
+               "on_unsupported": (_choice("error", "warn"), "error")}
 
 BC_KEYS = {"boundary": (_str, _REQ), "type": (_choice("clamped", "displacement"), _REQ),
            "displacement": (None, None), "name": (_str, None)}
@@ -221,7 +225,7 @@ class Scene:
         return self.path.parent if self.path is not None else Path.cwd()
 
     def mesh_file(self) -> Path:
-        """The gmsh file: as given, else relative to the scene folder, else in meshes/."""
+        """The gmsh file: as given, else relative to the scene folder, else a packaged mesh."""
         f = Path(self.tables["mesh"]["file"])
         for cand in (f, self.base_dir / f, MESH_DIR / f, MESH_DIR / f.name):
             if cand.is_file():
@@ -241,8 +245,12 @@ class Scene:
         return Path(d) if d else Path(f"out_{self.name}")
 
 
-def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = True) -> Scene:
+def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = True,
+                allow_import_paths: bool = False) -> Scene:
     """Validate a scene dict (as from tomllib) and optionally create its micro models.
+
+    ``allow_import_paths``: accept ``model = "module:factory"`` (imports and runs code the
+    scene names: only for a trusted scene; :mod:`fe2_dolfinx.micro.registry`).
 
     Raises:
         SceneError: the first unknown key or bad value, named ``scene.<table>.<key>``.
@@ -316,31 +324,42 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
 
     scene = Scene(raw=raw, path=path, tables=tables, regions=regions, bcs=bcs)
     if create_models:
-        scene.models = [_create(scene, i, r) for i, r in enumerate(regions)]
+        scene.models = [_create(scene, i, r, allow_import_paths) for i, r in enumerate(regions)]
     return scene
 
 
-def _create(scene: Scene, i: int, reg: dict):
+def _create(scene: Scene, i: int, reg: dict, allow_import_paths: bool = False):
     from ..errors import InputError
+    from ..micro.registry import create_model
     try:
-        from ..micro.registry import create_model
-    except ImportError:                                     # pragma: no cover
-        from ..micro.analytic import NeoHookean
-
-        def create_model(name, **params):
-            if name != "neo-hookean":
-                raise InputError(f"micro model {name!r}: unknown; expected ['neo-hookean']")
-            params.pop("base_dir", None)
-            return NeoHookean(**params)
-    params = dict(reg["params"])
-    if reg["model"] in ("network", "affine"):
-        params.setdefault("base_dir", str(scene.base_dir))
-    try:
-        return create_model(reg["model"], **params)
+        model = create_model(reg["model"], base_dir=scene.base_dir,
+                             allow_import_paths=allow_import_paths, **reg["params"])
     except InputError as exc:
         raise SceneError(f"scene.regions[{i}].params: {exc}") from exc
     except (TypeError, ValueError) as exc:
         raise SceneError(f"scene.regions[{i}] (model {reg['model']!r}): {exc}") from exc
+    _check_capabilities(scene, i, reg, model)
+    return model
+
+
+def _check_capabilities(scene: Scene, i: int, reg: dict, model) -> None:
+    """Q (physics.use_Q) and H (physics.higher_order) from a model that cannot give them:
+    an error, or a warning where the region says ``on_unsupported = "warn"``."""
+    phys = scene.tables["physics"]
+    missing = [f"{what} (physics.{key} = true; the model's {attr} is false)"
+               for what, key, attr in (("Q", "use_Q", "supports_Q"),
+                                       ("H", "higher_order", "supports_H"))
+               if phys[key] and not getattr(model, attr, False)]
+    if not missing:
+        return
+    msg = (f"scene.regions[{i}] ({reg['name']!r}, model {reg['model']!r}): the scene asks for "
+           f"{' and '.join(missing)}, which this model cannot give")
+    if reg["on_unsupported"] == "warn":
+        log.warning("%s; on_unsupported = \"warn\": this region runs with Q = 0 and/or its "
+                    "micro problem driven by F alone", msg)
+        return
+    raise SceneError(f"{msg}; turn them off in [physics], or set "
+                     f"regions[{i}].on_unsupported = \"warn\" to run this region without them")
 
 
 def apply_override(raw: dict, assignment: str) -> None:
@@ -379,12 +398,14 @@ def apply_override(raw: dict, assignment: str) -> None:
                 raise SceneError(f"--set {key}: scene.{part} is not a table")
 
 
-def load_scene(path, overrides=(), *, create_models: bool = True) -> Scene:
+def load_scene(path, overrides=(), *, create_models: bool = True,
+               allow_import_paths: bool = False) -> Scene:
     """Read and validate a scene file (TOML), with ``--set`` style overrides.
 
     Args:
         path: the .toml file, or the name of a packaged scene (``case2_small``).
         overrides: ``KEY=VALUE`` strings applied before validation.
+        allow_import_paths: see :func:`parse_scene`.
 
     Raises:
         SceneError: unreadable file, bad TOML, unknown key or bad value.
@@ -403,4 +424,5 @@ def load_scene(path, overrides=(), *, create_models: bool = True) -> Scene:
         raise SceneError(f"scene file {str(p)!r}: invalid TOML: {exc}") from exc
     for a in overrides:
         apply_override(raw, a)
-    return parse_scene(raw, p.resolve(), create_models=create_models)
+    return parse_scene(raw, p.resolve(), create_models=create_models,
+                       allow_import_paths=allow_import_paths)

@@ -1,0 +1,140 @@
+"""The model registry: plug-ins by entry point (lazily), import paths only when trusted, path
+settings resolved from the scene's folder for every model, providers for run.json.
+
+Plug-ins are fake distributions written into a temporary folder put on ``sys.path`` (a
+``*.dist-info`` with ``METADATA`` and ``entry_points.txt``), which is what an installed package
+looks like to :mod:`importlib.metadata`; nothing is installed.
+"""
+from __future__ import annotations
+
+import sys
+import textwrap
+
+import pytest
+
+from fe2_dolfinx.errors import InputError
+from fe2_dolfinx.micro import registry
+from fe2_dolfinx.micro.analytic import NeoHookean
+
+MODULE = '''
+from fe2_dolfinx.micro.analytic import NeoHookean
+
+def make(mu=1.0, lam=1.0, table=None, files=None):
+    m = NeoHookean(mu=mu, lam=lam)
+    m.seen = {"table": table, "files": files}
+    return m
+
+make.path_params = ("table.file", "files")
+
+def broken(**kw):
+    raise RuntimeError("never called")
+'''
+
+
+def _dist(root, dist, version, entries, module=None, modname=None):
+    info = root / f"{dist.replace('-', '_')}-{version}.dist-info"     # as a wheel names it
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n")
+    lines = "\n".join(f"{k} = {v}" for k, v in entries.items())
+    (info / "entry_points.txt").write_text(f"[{registry.ENTRY_POINT_GROUP}]\n{lines}\n")
+    if module is not None:
+        (root / f"{modname}.py").write_text(textwrap.dedent(module))
+
+
+@pytest.fixture
+def plugins(tmp_path, monkeypatch):
+    """A folder on sys.path for fake installed distributions; the scan is redone around it."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    registry.refresh_plugins()
+    yield tmp_path
+    for name in [m for m in sys.modules if m.startswith("fakeplug")]:
+        del sys.modules[name]
+    registry.refresh_plugins()
+
+
+def test_entry_point_found_lazily_with_its_package(plugins):
+    _dist(plugins, "fakeplug", "1.2.3", {"fake-point": "fakeplug_mod:make"}, MODULE, "fakeplug_mod")
+    assert "fake-point" in registry.available_models()
+    prov = registry.model_provider("fake-point")
+    assert (prov.source, prov.package, prov.version, prov.target) == (
+        "entry point", "fakeplug", "1.2.3", "fakeplug_mod:make")
+    assert "fakeplug_mod" not in sys.modules            # listed, not imported
+    m = registry.create_model("fake-point", mu=2.0)
+    assert "fakeplug_mod" in sys.modules and isinstance(m, NeoHookean) and m.mu == 2.0
+
+
+def test_path_params_resolved_for_a_plugin(plugins, tmp_path):
+    _dist(plugins, "fakeplug", "1.2.3", {"fake-point": "fakeplug_mod:make"}, MODULE, "fakeplug_mod")
+    params = {"table": {"file": "data/net.npz", "other": "x.npz"}, "files": ["a.npz", "/abs/b.npz"]}
+    scene_dir = tmp_path / "scenes"
+    m = registry.create_model("fake-point", base_dir=scene_dir, **params)
+    assert m.seen["table"] == {"file": str(scene_dir / "data/net.npz"), "other": "x.npz"}
+    assert m.seen["files"] == [str(scene_dir / "a.npz"), "/abs/b.npz"]
+    assert params["table"]["file"] == "data/net.npz"      # the caller's table is not modified
+
+
+def test_builtin_network_path_resolved_from_base_dir(tmp_path):
+    from fe2_dolfinx.micro.generate import generate_network
+    from fe2_dolfinx.micro.network import save_network
+    save_network(generate_network(20, 0.0, 0.0, 1), tmp_path / "n.npz")
+    m = registry.create_model("affine", network="n.npz", base_dir=tmp_path)
+    assert m.network.n_segments > 0
+    with pytest.raises(InputError, match="no such network file"):
+        registry.create_model("affine", network="n.npz", base_dir=tmp_path / "elsewhere")
+
+
+def test_plugin_cannot_take_a_builtin_name(plugins):
+    _dist(plugins, "fakeplug", "0.1", {"network": "fakeplug_mod:make"}, MODULE, "fakeplug_mod")
+    assert registry.model_provider("network").source == "built-in"
+    assert [p.package for p in registry.shadowed_plugins()] == ["fakeplug"]
+
+
+def test_two_packages_one_name_is_an_error_naming_both(plugins):
+    _dist(plugins, "fakeplug", "0.1", {"twin": "fakeplug_a:make"})
+    _dist(plugins, "fakeplug-other", "0.2", {"twin": "fakeplug_b:make"})
+    with pytest.raises(InputError, match=r"twin.*several installed packages.*fakeplug 0\.1.*"
+                                         r"fakeplug-other 0\.2"):
+        registry.create_model("twin")
+
+
+def test_broken_plugin_says_which_package(plugins):
+    _dist(plugins, "fakeplug", "0.3", {"gone": "fakeplug_missing:make"})
+    with pytest.raises(InputError, match=r"'gone' \(entry point fakeplug_missing:make of package "
+                                         r"fakeplug 0\.3\): failed to load: ModuleNotFoundError"):
+        registry.create_model("gone")
+
+
+def test_import_path_needs_trust():
+    name = "fe2_dolfinx.micro.analytic:NeoHookean"
+    with pytest.raises(InputError, match="allowed only for a trusted scene"):
+        registry.create_model(name, mu=1.0, lam=1.0)
+    m = registry.create_model(name, allow_import_paths=True, mu=1.0, lam=1.0)
+    assert isinstance(m, NeoHookean)
+    prov = registry.model_provider(name)
+    assert (prov.source, prov.package) == ("import path", "fe2-dolfinx")
+    with pytest.raises(InputError, match="has no attribute 'Nope'"):
+        registry.create_model("fe2_dolfinx.micro.analytic:Nope", allow_import_paths=True)
+    with pytest.raises(InputError, match="cannot import module 'no_such_mod_xyz'"):
+        registry.create_model("no_such_mod_xyz:f", allow_import_paths=True)
+
+
+def test_dotted_name_gets_a_hint():
+    with pytest.raises(InputError, match=r"unknown.*'fe2_dolfinx\.micro\.analytic:NeoHookean'"):
+        registry.create_model("fe2_dolfinx.micro.analytic.NeoHookean")
+
+
+def test_registered_model_and_names():
+    def factory(**kw):
+        return NeoHookean(**kw)
+    factory.path_params = ()
+    registry.register_model("test-registered", factory)
+    try:
+        assert registry.model_provider("test-registered").source == "registered"
+        with pytest.raises(InputError, match="already registered"):
+            registry.register_model("test-registered", factory)
+        with pytest.raises(InputError, match="already registered"):
+            registry.register_model("network", factory)
+        with pytest.raises(InputError, match="without ':'"):
+            registry.register_model("a:b", factory)
+    finally:
+        registry._REGISTRY.pop("test-registered", None)
