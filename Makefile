@@ -1,7 +1,7 @@
 # fe2-dolfinx: the two set-up commands (see README.md). Both install what is missing first.
 #   make demo        the main job (DEMO_CMD)
-#   make test        the tests: serial, then under mpirun -n 2
-# Also: make setup | doctor | test-serial | test-mpi | test-slow | clean
+#   make test        the tests: serial, under mpirun -n 2, then the install check
+# Also: make setup | doctor | test-serial | test-mpi | test-install | test-slow | clean
 
 SHELL := /bin/bash
 .DEFAULT_GOAL := help
@@ -29,7 +29,7 @@ export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 export FE2_PYTHON := $(abspath $(PYTHON))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: help setup demo doctor test test-serial test-mpi test-slow clean
+.PHONY: help setup demo doctor test test-serial test-mpi test-install test-slow clean
 
 help:
 	@sed -n '1,4p' Makefile | sed 's/^# \{0,1\}//'
@@ -46,6 +46,7 @@ doctor: setup
 test: setup
 	@$(MAKE) --no-print-directory test-serial
 	@$(MAKE) --no-print-directory test-mpi
+	@$(MAKE) --no-print-directory test-install
 	@echo "make test: all stages passed"
 
 test-serial:
@@ -63,6 +64,12 @@ test-mpi:
 	if [ $$rc -eq 5 ]; then echo "make test-mpi: no tests marked mpi were collected (none exist yet): stage passes"; exit 0; fi; \
 	if [ $$rc -eq 124 ]; then echo "make test-mpi: stopped after $(MPI_TIMEOUT) s (a rank left waiting in a collective after another failed?)"; fi; \
 	exit $$rc
+
+# A wheel of the project and of examples/plugin, installed non-editable into a fresh venv: the
+# packaged gmsh scene (--check and a tiny run), fe2 doctor, the plug-in's tests and its scene by
+# `fe2 run`, serially and under mpirun -n $(NP) (scripts/check_install.sh; ~20 s).
+test-install:
+	NP=$(NP) bash scripts/check_install.sh
 
 test-slow: setup
 	$(PYTHON) -m pytest -m slow $(PYTEST_ARGS)
