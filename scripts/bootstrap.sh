@@ -27,6 +27,7 @@ APT_PACKAGES=(
     python3-dolfinx python3-dolfinx-real   # dolfinx 0.5.2 (pulls ufl, basix, ffcx, PETSc, OpenMPI)
     python3-petsc4py python3-mpi4py
     python3-numpy python3-scipy python3-matplotlib
+    python3-numba                         # the compiled micro kernel
     python3-gmsh gmsh python3-meshio python3-h5py python3-tqdm
     python3-pytest python3-hypothesis
     python3-venv python3-pip python3-setuptools

@@ -138,3 +138,22 @@ def test_registered_model_and_names():
             registry.register_model("a:b", factory)
     finally:
         registry._REGISTRY.pop("test-registered", None)
+
+
+def test_doctor_lists_plugins_with_package_and_version(plugins):
+    from fe2_dolfinx.cli.doctor import Report, _format, _model_checks
+    _dist(plugins, "fakeplug", "1.2.3", {"fake-point": "fakeplug_mod:make",
+                                         "fake-broken": "fakeplug_missing:make",
+                                         "affine": "fakeplug_mod:make"}, MODULE, "fakeplug_mod")
+    rep = Report()
+    rep.info["fe2_dolfinx"] = {"version": "0", "root": "/x"}
+    _model_checks(rep)
+    by = {c.name: c for c in rep.checks}
+    assert by["micro models"].version == "affine neo-hookean network"
+    assert by["model fake-point"].ok and by["model fake-point"].version == "fakeplug 1.2.3"
+    assert not by["model fake-broken"].ok and "failed to load" in by["model fake-broken"].error
+    assert "built-in model has this name" in by["model affine"].error
+    assert not rep.problems                     # plug-in trouble is a warning, never a failure
+    text = _format(rep)
+    assert "model fake-point fakeplug 1.2.3" in " ".join(text.split())
+    assert {m["name"]: m["loads"] for m in rep.info["micro_models"]}["fake-broken"] is False
