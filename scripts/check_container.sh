@@ -93,7 +93,7 @@ timed "podman build ${BUILD_ARGS[*]:-(layer cache)}" \
     podman build "${BUILD_ARGS[@]}" --build-arg FE2_GIT_COMMIT="$COMMIT" -t "$IMAGE" "$REPO"
 SIZE="$(podman image inspect --format '{{.Size}}' "$IMAGE")"
 note "$(awk -v s="$SIZE" -v i="$IMAGE" \
-    'BEGIN { printf "image size %s: %d bytes (%.2f GB, %.2f GiB)", i, s, s / 1e9, s / 2^30 }')"
+    'BEGIN { printf "image size %s: %.0f bytes (%.2f GB, %.2f GiB)", i, s, s / 1e9, s / 2^30 }')"
 
 step "4. fe2 doctor in the image"
 WHO="$(podman run --rm "$IMAGE" id)"

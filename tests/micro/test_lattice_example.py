@@ -18,7 +18,10 @@ def test_committed_lattice_is_what_the_script_writes(repo_root, tmp_path):
     mod["main"](["-o", str(tmp_path / "t.npz")])
     with np.load(tmp_path / "t.npz") as new, np.load(folder / "triangular_lattice.npz") as old:
         assert sorted(new.files) == sorted(old.files) == ["boundary", "meta", "nodes", "segments"]
-        for k in ("nodes", "segments", "boundary"):
+        # the coordinates to round-off (sin/cos of the rotation may differ in the last bit
+        # between numpy builds and CPUs), the connectivity exactly
+        np.testing.assert_allclose(new["nodes"], old["nodes"], rtol=0, atol=1e-12)
+        for k in ("segments", "boundary"):
             np.testing.assert_array_equal(new[k], old[k])
     net = load_network(folder / "triangular_lattice.npz")   # validates the format
     assert set(np.bincount(net.segments.ravel())[net.interior]) == {6}
