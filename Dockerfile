@@ -34,10 +34,13 @@ RUN python3 -m pip install --break-system-packages --no-deps --no-build-isolatio
     && rm -rf /opt/fe2-dolfinx/build /opt/fe2-dolfinx/*.egg-info \
     && fe2 --version
 
-# The user, the caches and the working folder (sticky and world-writable, like /tmp, so that
-# `--user $(id -u):$(id -g)` works too).
+# The user, the caches and the working folder (world-writable, /cache and /work sticky like
+# /tmp, so that `--user $(id -u):$(id -g)` works too). The micro engine's numba kernels are
+# compiled into /cache/numba here, so that no run compiles them.
 RUN useradd --create-home --uid 1000 --user-group --shell /bin/bash fe2 \
-    && mkdir -p /cache /work && chmod 1777 /cache /work
+    && mkdir -p /cache /work \
+    && cd /tmp && python3 -m fe2_dolfinx.micro.backend --warm \
+    && chmod -R a+rwX /cache && chmod 1777 /cache /work
 USER fe2
 
 # Outputs (out/) land in the working directory; mount a folder here to keep them.

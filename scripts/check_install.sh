@@ -29,6 +29,8 @@ unset PYTHONPATH VIRTUAL_ENV FE2_PYTHON PYTHONHOME || true
 
 WORK="$(mktemp -d "${TMPDIR:-/tmp}/fe2-install-check.XXXXXX")"
 trap 'rm -rf "$WORK"' EXIT
+# numba's cache is keyed by the source path, which is new each time: keep it out of ~/.cache
+export NUMBA_CACHE_DIR="$WORK/numba-cache"
 T0=$SECONDS
 say() { echo "check_install: [$((SECONDS - T0)) s] $*"; }
 fail() { echo "check_install: FAILED: $*" >&2; exit 1; }
