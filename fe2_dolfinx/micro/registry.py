@@ -58,7 +58,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["register_model", "create_model", "available_models", "build_network",
            "model_provider", "list_models", "load_factory", "resolve_path_params",
-           "refresh_plugins", "ModelProvider", "ENTRY_POINT_GROUP"]
+           "refresh_plugins", "shadowed_plugins", "ModelProvider", "ENTRY_POINT_GROUP"]
 
 #: the entry-point group installed packages declare their micro models in
 ENTRY_POINT_GROUP = "fe2_dolfinx.micro_models"
