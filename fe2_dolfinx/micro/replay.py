@@ -92,7 +92,8 @@ def run_replay(path, want: Want = Want(tangent=True, Q=False, extras=True)):
     from .registry import create_model
     rec = load_replay(path)
     spec = rec["spec"]
-    model = create_model(spec["name"], **spec.get("params", {}))
+    model = create_model(spec["name"], allow_import_paths=bool(spec.get("allow_import_paths")),
+                         **spec.get("params", {}))
     H = None if rec["H"] is None else rec["H"][None]
     kin = Kinematics(rec["F"][None], H)
     want = Want(tangent=want.tangent, Q=want.Q and getattr(model, "supports_Q", False),
