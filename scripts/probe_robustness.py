@@ -23,6 +23,8 @@ from pathlib import Path
 
 REPO = Path(sys.argv[1]).resolve()
 OUT = Path(sys.argv[2])
+#: the packaged meshes (package data now; a top-level folder in older checkouts)
+MESHES = next(p for p in (REPO / "fe2_dolfinx" / "meshes", REPO / "meshes") if p.is_dir())
 PY = "/usr/bin/python3"
 ENV = dict(os.environ, PYTHONPATH=str(REPO), OMPI_ALLOW_RUN_AS_ROOT="1",
            OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", PYTHONDONTWRITEBYTECODE="1")
@@ -101,12 +103,12 @@ def setup(d: Path):
     (d / "geo.toml").write_text(gmsh_scene("evil.geo"))
     (d / "evil.msh").write_text(f'SystemCall "touch {d}/MARKER";\n' + GEO)
     (d / "msh.toml").write_text(gmsh_scene("evil.msh"))
-    shutil.copy(REPO / "meshes" / "strip_3x5.msh", d / "strip.msh")
+    shutil.copy(MESHES / "strip_3x5.msh", d / "strip.msh")
     (d / "strip.msh.opt").write_text(f'SystemCall "touch {d}/MARKER";\n')
     (d / "opt.toml").write_text(gmsh_scene("strip.msh").replace("[0.1, 0.0]", "[0.3, 0.0]"))
     (d / "nophys.msh").write_text(NO_PHYSICAL)
     (d / "nophys.toml").write_text(gmsh_scene("nophys.msh"))
-    good = (REPO / "meshes" / "strip_3x5.msh").read_bytes()
+    good = (MESHES / "strip_3x5.msh").read_bytes()
     (d / "trunc.msh").write_bytes(good[:600])
     (d / "trunc.toml").write_text(gmsh_scene("trunc.msh"))
     (d / "binary.toml").write_bytes(b"\xff\xfe\x00\x01 not text")

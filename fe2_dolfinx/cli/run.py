@@ -1,6 +1,7 @@
 """``fe2 run SCENE.toml``: run an FE² scene (also under ``mpirun -n P fe2 run ...``).
 
     fe2 run SCENE [--set KEY=VALUE ...] [--out DIR] [--check] [--resume RUN] [--allow-geo]
+                  [--allow-import-paths]
 
 SCENE is a scene file or the name of a packaged scene (``fe2 run case2_small``). ``--set``
 overrides any scene key before validation (TOML values: ``--set mesh.divisions=[9,15]``,
@@ -11,6 +12,9 @@ without running. The scene is validated completely before any FE work starts.
 step) of an earlier run of the same scene, into a new ``--out`` folder. ``--allow-geo`` lets
 ``mesh.file`` name a gmsh ``.geo`` script that is not one of the packaged meshes: a script
 can run any command (``docs/security.md``); a ``.msh`` file is read as data.
+``--allow-import-paths`` lets a region name its model as ``module:factory``: that imports and
+runs code the scene chose, so use it for scenes you trust only (installed plug-ins need no flag:
+they are found by entry point, ``docs/plugins.md``).
 
 Exit status: 0 completed (every committed micro equilibrium stable, or a model that does not
 judge stability), 3 completed with unstable committed micro equilibria (the answer is not
@@ -49,17 +53,19 @@ def add_parser(subparsers) -> None:
     p.add_argument("--allow-geo", action="store_true",
                    help="run a gmsh .geo script named by mesh.file (a script can run any "
                         "command; packaged meshes and .msh files need no flag)")
+    p.add_argument("--allow-import-paths", action="store_true",
+                   help="trust the scene: accept models named 'module:factory' (runs that "
+                        "code); installed plug-ins need no flag")
     p.set_defaults(func=run)
 
 
 def _check(scene, args) -> None:
-    """What ``--check`` adds to the validation: the mesh file, the PETSc options, the output
-    folder and the checkpoint to resume from (each an InputError naming it)."""
+    """What ``--check`` adds to the validation (the mesh file is found for every run): the
+    PETSc options, the output folder and the checkpoint to resume from (each an InputError
+    naming it)."""
     from ..macro.checkpoint import checkpoint_path, read_meta
     from ..macro.petsc_options import check_petsc_options
     from ..scenes.runner import check_output_dir
-    if scene.tables["mesh"]["type"] == "gmsh":
-        scene.mesh_file()
     from mpi4py import MPI
     check_petsc_options(scene.snes_options(), parallel=MPI.COMM_WORLD.size > 1)
     check_output_dir(args.out or scene.output_dir())
@@ -70,7 +76,10 @@ def _check(scene, args) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..scenes import load_scene
 
-    scene = load_scene(args.scene, args.overrides, allow_geo=args.allow_geo)   # SceneError
+    scene = load_scene(args.scene, args.overrides, allow_geo=args.allow_geo,   # SceneError
+                       allow_import_paths=args.allow_import_paths)
+    if scene.tables["mesh"]["type"] == "gmsh":
+        scene.mesh_file()                                    # a missing mesh file, too
     if args.check:
         _check(scene, args)
         log.info("scene %s: valid (%d regions, %d bcs)", scene.name, len(scene.regions),

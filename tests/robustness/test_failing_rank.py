@@ -20,7 +20,7 @@ from mpi4py import MPI  # noqa: E402
 
 from fe2_dolfinx.errors import InputError  # noqa: E402
 
-GOOD_MSH = (REPO / "meshes" / "strip_3x5.msh").read_bytes()
+GOOD_MSH = (REPO / "fe2_dolfinx" / "meshes" / "strip_3x5.msh").read_bytes()
 NO_PHYSICAL = b"""$MeshFormat
 4.1 0 8
 $EndMeshFormat

@@ -78,8 +78,9 @@ def test_sibling_opt_file_of_a_msh_is_not_run(work, comm):
     """gmsh merges ``<file>.opt`` (an options script) beside any file it reads."""
     pytest.importorskip("gmsh")
     from fe2_dolfinx.macro import _compat
+    from fe2_dolfinx.scenes.schema import MESH_DIR
     marker = work / "MARKER_opt"
-    write_on_rank0(work / "strip.msh", (REPO / "meshes" / "strip_3x5.msh").read_bytes())
+    write_on_rank0(work / "strip.msh", (MESH_DIR / "strip_3x5.msh").read_bytes())
     write_on_rank0(work / "strip.msh.opt", _system_call(marker))
     msh, ct, ft, names = _compat.read_gmsh(str(work / "strip.msh"), comm)
     assert msh.topology.index_map(2).size_global == 15 and "tissue" in names
