@@ -414,11 +414,14 @@ class NetworkMechanics:
             out["dg_dcap"] = self.dg_dcap(x, cap)
         return out
 
-    def factorize(self, vals: np.ndarray):
+    def factorize(self, vals: np.ndarray, rows=None, shift=None):
         """Factorisations of the ii blocks of many points (one batch).
 
         Args:
-            vals: (k, nnz_ii) ii-block data (``K[:, topo.kslice("ii")]``, shifts included).
+            vals: (k, nnz_ii) ii-block data (``K[:, topo.kslice("ii")]``); or, with ``rows``,
+                the full stiffness data K (·, nnz_K), of which the rows ``rows`` are factorised
+                (the compiled backend reads them in place, without a copy).
+            shift: (k,) added to each point's diagonal (default none).
 
         Returns:
             an object with ``solve(rhs, lanes=None)`` (rhs (k', nf) or (k', nf, m) for the
@@ -427,10 +430,17 @@ class NetworkMechanics:
             (LDLᵀ, or LDU for the chord model); reference: SuperLU (:class:`BlockLU`).
         """
         symmetric = self.topo.rotation != "chord"
+        topo = self.topo
         if self.compiled:
             from .ldl import BatchedLDL
-            return BatchedLDL(self.topo.ldl_symbolic, vals, 0, symmetric)
-        return SuperLUBatch(self.topo, vals)
+            off = 0 if rows is None else topo.k_offsets["ii"][0]
+            return BatchedLDL(topo.ldl_symbolic, vals, off, symmetric, rows=rows, shift=shift)
+        if rows is not None:
+            vals = vals[rows, topo.kslice("ii")]
+        if shift is not None:
+            vals = np.array(vals)
+            vals[:, topo.diag_ii] += np.asarray(shift)[:, None]
+        return SuperLUBatch(topo, vals)
 
     def step_scale(self, xf, dx, opts, theta) -> np.ndarray:
         """(k,) largest factor ≤ 1 keeping each step within the trust limits of ``opts``
@@ -1006,7 +1016,6 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     # the reference reuses its last factorisations for the tangent (condense); the compiled
     # backend factorises afresh at the solution (cheaper than keeping them)
     factors = None if mech.compiled else FactorCache(n, topo.nf)
-    ii = topo.kslice("ii")
     active = np.flatnonzero(np.isfinite(res))      # an invalid start cannot be repaired here
     if topo.nf == 0:
         conv[:] = True
@@ -1017,10 +1026,7 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[~done]
         if len(active) == 0 or it == opts.max_iter:
             break
-        vals = Kl[active, ii]
-        vals[:, topo.diag_ii] += (mu[active] * kscale)[:, None]
-        lu = mech.factorize(vals)
-        del vals
+        lu = mech.factorize(Kl, rows=active, shift=mu[active] * kscale)
         nfact += 1
         sing = lu.singular
         if np.any(sing):                   # exactly singular: regularise those points
@@ -1094,7 +1100,6 @@ def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
     """
     topo = mech.topo
     fd = topo.fdofs
-    vals0 = K[active, topo.kslice("ii")]
     dx = np.zeros((len(active), topo.nf))
     have = np.zeros(len(active), bool)
     todo = np.arange(len(active))
@@ -1102,10 +1107,7 @@ def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
     for _ in range(30):
         if len(todo) == 0:
             break
-        v = vals0[todo]
-        v[:, topo.diag_ii] += (mu[active[todo]] * kscale)[:, None]
-        lu = mech.factorize(v)
-        del v
+        lu = mech.factorize(K, rows=active[todo], shift=mu[active[todo]] * kscale)
         neg = lu.negative_pivots()
         nfact += 1
         pd = neg == 0

@@ -182,10 +182,11 @@ def _pivot_update(symmetric, zc, wc, dinv, lx, ux, dk):
 
 
 @njit(cache=True)
-def _numeric(vals, off, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sched_col,
-             sched_slot, symmetric, Lx, Ux, D, Dinv, singular):
-    """Numeric LDLᵀ / LDU of every point: vals (npts, ·) point-major data (entries at
-    ``off + pos_*``); Lx, Ux (nnz_L, npts), D, Dinv (n, npts), singular (npts,) outputs."""
+def _numeric(vals, rows, shift, off, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li,
+             sched_ptr, sched_col, sched_slot, symmetric, Lx, Ux, D, Dinv, singular):
+    """Numeric LDLᵀ / LDU of the points ``rows`` of vals (·, ·) point-major data (entries at
+    ``off + pos_*``), with ``shift`` (npts,) added to the diagonal; Lx, Ux (nnz_L, npts),
+    D, Dinv (n, npts), singular (npts,) outputs."""
     n = D.shape[0]
     npts = D.shape[1]
     z = np.zeros((n, npts))
@@ -197,14 +198,14 @@ def _numeric(vals, off, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_
             i = up_idx[e]
             a = off + pos_up[e]
             for p in range(npts):
-                z[i, p] = vals[p, a]
+                z[i, p] = vals[rows[p], a]
             if not symmetric:
                 b = off + pos_lo[e]
                 for p in range(npts):
-                    w[i, p] = vals[p, b]
+                    w[i, p] = vals[rows[p], b]
         dk = off + pos_diag[k]
         for p in range(npts):
-            D[k, p] = vals[p, dk]
+            D[k, p] = vals[rows[p], dk] + shift[p]
         for s in range(sched_ptr[k], sched_ptr[k + 1]):
             c = sched_col[s]
             slot = sched_slot[s]
@@ -300,16 +301,22 @@ class BatchedLDL:
 
     Args:
         sym: the shared :class:`Symbolic` analysis.
-        vals: (npts, ·) point-major data; the matrix entries sit at ``offset + data_map``.
+        vals: (·, ·) point-major data; the matrix entries sit at ``offset + data_map``.
         offset: where the block's data start in each row of ``vals``.
         symmetric: LDLᵀ (True) or LDU (False).
+        rows: (npts,) the rows of ``vals`` to factorise (default all): no copy is made.
+        shift: (npts,) added to each matrix's diagonal (default none).
 
     Attributes:
         singular: (npts,) bool, an exactly zero pivot (the factorisation of that point is void).
     """
 
-    def __init__(self, sym: Symbolic, vals: np.ndarray, offset: int = 0, symmetric: bool = True):
-        npts = vals.shape[0]
+    def __init__(self, sym: Symbolic, vals: np.ndarray, offset: int = 0, symmetric: bool = True,
+                 rows=None, shift=None):
+        rows = (np.arange(vals.shape[0]) if rows is None
+                else np.ascontiguousarray(rows, dtype=np.int64))
+        npts = len(rows)
+        shift = np.zeros(npts) if shift is None else np.ascontiguousarray(shift, np.float64)
         self.sym, self.n, self.npts, self.symmetric = sym, sym.n, npts, bool(symmetric)
         nnz = sym.nnz_L
         self.Lx = np.empty((nnz, npts))
@@ -317,10 +324,12 @@ class BatchedLDL:
         self.D = np.empty((sym.n, npts))
         self.Dinv = np.empty((sym.n, npts))
         self.singular = np.zeros(npts, np.bool_)
-        self.scale = (np.max(np.abs(vals[:, offset + sym.pos_diag]), axis=1, initial=0.0)
-                      if npts and sym.n else np.zeros(npts))
+        self.scale = (np.max(np.abs(vals[rows][:, offset + sym.pos_diag] + shift[:, None]),
+                             axis=1, initial=0.0) if npts and sym.n else np.zeros(npts))
         if npts and sym.n:
-            _numeric(np.ascontiguousarray(vals), int(offset), sym.up_ptr, sym.up_idx, sym.pos_up,
+            if not vals.flags.c_contiguous:
+                vals = np.ascontiguousarray(vals)
+            _numeric(vals, rows, shift, int(offset), sym.up_ptr, sym.up_idx, sym.pos_up,
                      sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li, sym.sched_ptr, sym.sched_col,
                      sym.sched_slot, self.symmetric, self.Lx, self.Ux, self.D, self.Dinv,
                      self.singular)
