@@ -20,7 +20,7 @@ from .solver import LoadPath, MacroSolver
 log = logging.getLogger(__name__)
 
 __all__ = ["rectangle", "bounding_box", "side_facets", "cells_in_box", "FE2Setup", "build_fe2",
-           "points_of_cells"]
+           "points_of_cells", "Ensemble", "global_cell_index", "split_ensemble"]
 
 
 def rectangle(comm, size, divisions, origin=(0.0, 0.0)):
@@ -76,6 +76,77 @@ def cells_in_box(rule: QuadratureRule, lo, hi) -> np.ndarray:
 
 
 @dataclass
+class Ensemble:
+    """Independent draws of one region's micromesh law (a micromesh ensemble).
+
+    Attributes:
+        models: the draws' micro models (each its own micromesh; draw 0 first).
+        seed: the region's seed; the assignment of elements to draws is derived from it.
+        names: the sub-region names, one per draw (the scenes use ``region#k``,
+            :data:`~fe2_dolfinx.scenes.schema.ENSEMBLE_SEP`).
+    """
+
+    models: list
+    seed: int
+    names: list
+
+
+#: relative rounding of cell midpoints before they are sorted into the global cell order (far
+#: above the round-off of a midpoint, far below any two cells' distance)
+MIDPOINT_ROUND = 1e-9
+
+
+def global_cell_index(rule: QuadratureRule, comm) -> np.ndarray:
+    """(n_own_cells,) index of each owned cell in the global order of reference midpoints
+    (by y, then x), the same on any number of ranks (dolfinx's own global cell numbers follow
+    the partition). For a rectangle of nx × ny quads it is ``j nx + i``. Collective
+    (allgather of the midpoints)."""
+    mids = rule.cell_midpoints()
+    parts = comm.allgather(np.ascontiguousarray(mids))
+    M = np.concatenate(parts)
+    if len(M) == 0:
+        return np.zeros(0, np.int64)
+    scale = max(float(np.max(np.ptp(M, axis=0))), 1e-300)
+    key = np.round((M - M.min(axis=0)) / (MIDPOINT_ROUND * scale))
+    order = np.lexsort((key[:, 0], key[:, 1]))
+    gidx = np.empty(len(M), np.int64)
+    gidx[order] = np.arange(len(M))
+    start = sum(len(p) for p in parts[:comm.rank])
+    return gidx[start:start + len(mids)]
+
+
+def split_ensemble(rule: QuadratureRule, comm, name: str, ens: Ensemble, cells: np.ndarray,
+                   gidx: np.ndarray | None = None) -> list[tuple]:
+    """Spread a region's cells over its ensemble's draws: ``(names[k], models[k], cells_k)``.
+
+    Each cell of the region gets the key ``derived_seed(seed, "assign", g)`` of its global
+    index g (:func:`global_cell_index`); the region's cells sorted by key are dealt to the
+    draws in turn (position p → draw p mod N). So every draw gets ⌊n/N⌋ or ⌈n/N⌉ of the
+    region's n cells, all Gauss points of a cell share one draw, and the assignment depends on
+    the mesh and the seed only, not on the rank count. Collective (allgather).
+
+    Raises:
+        InputError: more draws than the region has cells (every rank raises).
+    """
+    from ..errors import InputError
+    from ..micro.generate import derived_seed
+    n_draws = len(ens.models)
+    cells = np.asarray(cells, dtype=np.int64)
+    if gidx is None:
+        gidx = global_cell_index(rule, comm)
+    g = gidx[cells]
+    allg = np.sort(np.concatenate(comm.allgather(g)))
+    if n_draws > len(allg):
+        raise InputError(f"region {name!r}: ensemble of {n_draws} micromeshes on "
+                         f"{len(allg)} cells; expected at most one draw per cell")
+    keys = np.array([derived_seed(ens.seed, "assign", int(c)) for c in allg], dtype=np.int64)
+    rank = np.empty(len(allg), np.int64)
+    rank[np.lexsort((allg, keys))] = np.arange(len(allg))     # ties (p ~ 2^-31) by index
+    draw = rank[np.searchsorted(allg, g)] % n_draws
+    return [(ens.names[k], ens.models[k], cells[draw == k]) for k in range(n_draws)]
+
+
+@dataclass
 class FE2Setup:
     """Everything a run holds: mesh, spaces, fields, problem and solver."""
 
@@ -99,7 +170,10 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
     Args:
         msh: quadrilateral mesh.
         regions: ``(name, model, cells)`` triples; ``cells`` are owned local cell indices or
-            ``None`` for every owned cell not claimed by an earlier region.
+            ``None`` for every owned cell not claimed by an earlier region. ``model`` may be
+            an :class:`Ensemble`: the region is then split into one sub-region per draw
+            (:func:`split_ensemble`), each with its own model, so points sharing a micromesh
+            are evaluated (and batched) together.
         grips: displacement-controlled boundary parts.
         use_Q, use_H: include Q / the higher-order mode H.
         quadrature_degree: 2 -> 2x2 Gauss.
@@ -117,13 +191,23 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
     rule = QuadratureRule(msh, quadrature_degree)
     claimed = np.zeros(rule.n_own_cells, dtype=bool)
     regs = []
+    gidx = None
     for name, model, cells in regions:
         if cells is None:
             cells = np.flatnonzero(~claimed)
         cells = np.asarray(cells, dtype=np.int64)
         cells = cells[cells < rule.n_own_cells]
         claimed[cells] = True
-        regs.append(Region(name, model, points_of_cells(rule, cells)))
+        if isinstance(model, Ensemble):
+            if gidx is None:
+                gidx = global_cell_index(rule, msh.comm)
+            for sub, m, c in split_ensemble(rule, msh.comm, name, model, cells, gidx):
+                regs.append(Region(sub, m, points_of_cells(rule, c)))
+            log.info("region %s: %d micromeshes (ensemble), %s cells each", name,
+                     len(model.models), sorted({int(msh.comm.allreduce(len(r.points)))
+                                                // rule.nq for r in regs[-len(model.models):]}))
+        else:
+            regs.append(Region(name, model, points_of_cells(rule, cells)))
     coupler = Coupler(u, rule, regs, msh.comm, use_Q=use_Q, use_H=use_H,
                       warm_start=warm_start, timings=timings)
     problem = MacroProblem(V, u, coupler, grips, jit_params, q_tangent)

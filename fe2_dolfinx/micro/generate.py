@@ -69,7 +69,7 @@ from .network import Network
 log = logging.getLogger(__name__)
 
 __all__ = ["generate_network", "sample_axial_vonmises", "axial_vonmises_cdf", "GENERATOR_VERSION",
-           "KAPPA_MAX"]
+           "KAPPA_MAX", "derived_seed", "SEED_STREAMS"]
 
 #: bumped whenever the same parameters could give a different network
 GENERATOR_VERSION = "fibrillogenesis-1"
@@ -81,6 +81,37 @@ KAPPA_MAX = 1e4
 # Relative size of |cross(d_a, d_b)| below which two fibril lines count as parallel (never meet
 # inside the unit square unless |q| ~ 1/den > 1e12, i.e. far outside).
 _PARALLEL_TOL = 1e-12
+
+
+#: streams of :func:`derived_seed`: the draws of a micromesh ensemble within one run, the
+#: members of an ensemble of runs, the assignment of elements to the draws of an ensemble
+SEED_STREAMS = {"draw": 1, "run": 2, "assign": 3}
+
+
+def derived_seed(seed: int, stream: str, index: int) -> int:
+    """A generator seed derived from ``seed`` for member ``index`` of a seed stream.
+
+    ``numpy.random.SeedSequence((seed, stream id, index))`` hashed to a 31-bit non-negative
+    integer (fits a TOML or JSON integer and :func:`generate_network`'s check). The hash is
+    numpy's documented SeedSequence mixing, independent of the numpy version and of the
+    platform; distinct ``(seed, stream, index)`` give practically independent seeds (unlike
+    ``seed + index``, whose neighbours are another run's seeds).
+
+    Args:
+        seed: the base seed (≥ 0), e.g. a region's ``generate.seed``.
+        stream: a key of :data:`SEED_STREAMS` ("draw", "run" or "assign").
+        index: the member (≥ 0).
+
+    Raises:
+        InputError: an unknown stream or a negative seed / index.
+    """
+    if stream not in SEED_STREAMS:
+        raise InputError(f"derived_seed: stream {stream!r} unknown; expected one of "
+                         f"{sorted(SEED_STREAMS)}")
+    if int(seed) < 0 or int(index) < 0:
+        raise InputError(f"derived_seed: expected seed and index >= 0, got {seed!r}, {index!r}")
+    ss = np.random.SeedSequence((int(seed), SEED_STREAMS[stream], int(index)))
+    return int(ss.generate_state(1, dtype=np.uint32)[0] >> 1)
 
 
 # ------------------------------------------------------------------ direction sampling

@@ -188,7 +188,8 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     bilinear mode) is scaled by ``scale`` × the element's reference size and drawn about the
     element's deformed centre (mean of its deformed vertices). Elements of regions other than
     the first (or those named in ``shade``; default: a region named
-    like "wound" where there is one) are shaded.
+    like "wound" where there is one) are shaded; the draws of a micromesh ensemble
+    (``tissue#0``, ``tissue#1``, ...) count as their one region.
     """
     plt = _plt()
     from matplotlib.collections import LineCollection, PolyCollection
@@ -203,7 +204,9 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     V = s["vertices"] + s["u_vertices"]                   # deformed vertices (n, 4, 2)
     size = np.min(np.ptp(s["vertices"], axis=1), axis=1)  # reference element size (short side)
     if shade is None:   # the wound region where there is one, else every region but the first
-        shade = [r for r in regions if "wound" in r and len(regions) > 1] or regions[1:]
+        base = [_base(r) for r in regions]      # the draws of an ensemble are one region
+        shade = ([r for r, b in zip(regions, base) if "wound" in b and len(set(base)) > 1]
+                 or [r for r, b in zip(regions, base) if b != base[0]])
     shade = set(shade)
     aspect = np.ptp(V[..., 1]) / max(np.ptp(V[..., 0]), 1e-12)
     fig, ax = plt.subplots(figsize=(6.0, float(np.clip(6.0 * aspect, 3.0, 10.0))))
@@ -237,6 +240,12 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     fig.savefig(out, dpi=130)
     plt.close(fig)
     return out
+
+
+def _base(region: str) -> str:
+    """The scene region of a sub-region name (``tissue#2`` -> ``tissue``)."""
+    from .schema import base_region_name
+    return base_region_name(region)
 
 
 def _cell_near(s, p):

@@ -12,7 +12,7 @@ import numpy as np
 
 from .._platform import limit_heap_fragmentation
 from ..errors import SceneError
-from .schema import Scene
+from .schema import ENSEMBLE_SEP, Scene, draw_seeds
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +71,18 @@ def _cells(scene, rule, ct, names, reg, i):
     return cells[cells < rule.n_own_cells]          # cell tags include ghost cells
 
 
+def _draws(scene: Scene) -> list:
+    """Each region's micro models: its ensemble's draws, or its one model."""
+    return scene.draws if scene.draws else [[m] for m in scene.models]
+
+
+def _ensemble(reg: dict, draws: list):
+    from ..macro.build import Ensemble
+    seed = int(reg["params"]["generate"].get("seed", 0))
+    return Ensemble(list(draws), seed, [f"{reg['name']}{ENSEMBLE_SEP}{k}"
+                                        for k in range(len(draws))])
+
+
 def build_scene(scene: Scene, comm):
     """Wire the scene's run (mesh, regions, grips, solver). Collective."""
     from ..macro.build import build_fe2
@@ -83,8 +95,9 @@ def build_scene(scene: Scene, comm):
     msh, ct, ft, names = _mesh(scene, comm)
     phys = scene.tables["physics"]
     rule = QuadratureRule(msh, phys["quadrature_degree"])
-    regions = [(reg["name"], model, _cells(scene, rule, ct, names, reg, i))
-               for i, (reg, model) in enumerate(zip(scene.regions, scene.models))]
+    regions = [(reg["name"], _ensemble(reg, draws) if len(draws) > 1 else draws[0],
+                _cells(scene, rule, ct, names, reg, i))
+               for i, (reg, draws) in enumerate(zip(scene.regions, _draws(scene)))]
     counts = comm.allreduce(np.array([0 if c is None else len(c) for _, _, c in regions]))
     for (name, _, c), n in zip(regions, counts):
         if c is not None and n == 0:
@@ -115,11 +128,18 @@ def build_scene(scene: Scene, comm):
 
 def _scene_record(scene: Scene) -> dict:
     models = []
-    for reg, m in zip(scene.regions, scene.models):
+    for reg, m, draws in zip(scene.regions, scene.models, _draws(scene)):
         d = {"region": reg["name"], "model": reg["model"], "repr": repr(m)}
         net = getattr(m, "network", None)
         if net is not None and getattr(net, "meta", None):
             d["network_meta"] = net.meta
+        if len(draws) > 1:       # the ensemble's micromeshes (sub-regions region#k)
+            d["ensemble"] = [{"subregion": f"{reg['name']}{ENSEMBLE_SEP}{k}", "seed": s,
+                              "topology_sha1": getattr(getattr(dm, "network", None), "meta",
+                                                       {}).get("topology_sha1"),
+                              "n_segments": getattr(getattr(dm, "network", None),
+                                                    "n_segments", None)}
+                             for k, (s, dm) in enumerate(zip(draw_seeds(reg), draws))]
         models.append(d)
     return {"file": str(scene.path) if scene.path else None, "input": scene.raw,
             "models": models}

@@ -15,7 +15,12 @@ from pathlib import Path
 
 from ..errors import SceneError
 
-__all__ = ["Scene", "load_scene", "parse_scene", "apply_override", "SCHEMA", "MESH_DIR"]
+__all__ = ["Scene", "load_scene", "parse_scene", "apply_override", "SCHEMA", "MESH_DIR",
+           "ENSEMBLE_SEP", "draw_seeds", "base_region_name"]
+
+#: separator of a region's name and its draw in the sub-region names of a micromesh ensemble
+#: (``tissue#0``, ``tissue#1``, ...; see :func:`draw_seeds`); not allowed in region names
+ENSEMBLE_SEP = "#"
 
 #: packaged meshes live beside the package, in the repository's meshes/ folder
 MESH_DIR = Path(__file__).resolve().parents[2] / "meshes"
@@ -158,6 +163,7 @@ SCHEMA = {
 }
 
 REGION_KEYS = {"name": (_str, _REQ), "model": (_str, _REQ), "params": (_table, {}),
+               "ensemble": (lambda w, v: _int(w, v, 1), 1),
                "select": (_choice("all", "rest"), None),
                "box": (lambda w, v: _pair(w, v, lambda w2, x: _pair(w2, x, _num)), None),
                "physical": (_str, None)}
@@ -202,7 +208,9 @@ class Scene:
             ``output`` with defaults filled in.
         regions: validated ``[[regions]]`` entries.
         bcs: validated ``[[bcs]]`` entries; ``displacement`` as [ux|None, uy|None].
-        models: the micro models, one per region (when created).
+        models: the micro models, one per region (when created): draw 0 of the region.
+        draws: per region, the list of its ``ensemble`` micro models (independent draws of
+            the region's micromesh law, :func:`draw_seeds`; ``draws[i][0] is models[i]``).
     """
 
     raw: dict
@@ -211,6 +219,7 @@ class Scene:
     regions: list
     bcs: list
     models: list = field(default_factory=list)
+    draws: list = field(default_factory=list)
 
     @property
     def name(self) -> str:
@@ -284,6 +293,11 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
             raise SceneError(f"{where}.select: only one region may take the \"rest\"")
         if reg["name"] in names:
             raise SceneError(f"{where}.name: duplicate region name {reg['name']!r}")
+        if ENSEMBLE_SEP in reg["name"]:
+            raise SceneError(f"{where}.name: {reg['name']!r} contains {ENSEMBLE_SEP!r}, which "
+                             f"names the draws of a micromesh ensemble; choose another name")
+        if reg["ensemble"] > 1:
+            _check_ensemble(where, reg)
         names.add(reg["name"])
         regions.append(reg)
 
@@ -316,11 +330,48 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
 
     scene = Scene(raw=raw, path=path, tables=tables, regions=regions, bcs=bcs)
     if create_models:
-        scene.models = [_create(scene, i, r) for i, r in enumerate(regions)]
+        scene.draws = [[_create(scene, i, r, seed) for seed in draw_seeds(r)]
+                       for i, r in enumerate(regions)]
+        scene.models = [d[0] for d in scene.draws]
     return scene
 
 
-def _create(scene: Scene, i: int, reg: dict):
+def _check_ensemble(where: str, reg: dict) -> None:
+    """An ensemble redraws a generated micromesh: the model must grow one from a seed."""
+    gen = reg["params"].get("generate")
+    if reg["model"] not in ("network", "affine") or not isinstance(gen, dict):
+        raise SceneError(f"{where}.ensemble: {reg['ensemble']} draws need a generated "
+                         f"micromesh (model \"network\" or \"affine\" with params.generate), "
+                         f"got model {reg['model']!r} with params keys "
+                         f"{sorted(reg['params'])}")
+    seed = gen.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SceneError(f"{where}.params.generate.seed: expected an integer >= 0 (the "
+                         f"ensemble's draws are derived from it), got {seed!r}")
+
+
+def draw_seeds(reg: dict) -> list:
+    """Generator seeds of a validated region's ``ensemble`` draws, or ``[None]`` (one model
+    from the params as given) without an ensemble.
+
+    Draw 0 keeps the region's own ``generate.seed`` (so ``ensemble = 1`` and the first draw of
+    any ensemble are the scene's micromesh); draw k ≥ 1 gets
+    ``derived_seed(seed, "draw", k)`` (:func:`~fe2_dolfinx.micro.generate.derived_seed`).
+    """
+    n = reg.get("ensemble", 1)
+    if n <= 1:
+        return [None]
+    seed = int(reg["params"]["generate"].get("seed", 0))
+    from ..micro.generate import derived_seed
+    return [seed] + [derived_seed(seed, "draw", k) for k in range(1, n)]
+
+
+def base_region_name(name: str) -> str:
+    """The scene region a (sub-)region name belongs to: ``"tissue#3"`` -> ``"tissue"``."""
+    return name.split(ENSEMBLE_SEP, 1)[0]
+
+
+def _create(scene: Scene, i: int, reg: dict, seed=None):
     from ..errors import InputError
     try:
         from ..micro.registry import create_model
@@ -333,6 +384,8 @@ def _create(scene: Scene, i: int, reg: dict):
             params.pop("base_dir", None)
             return NeoHookean(**params)
     params = dict(reg["params"])
+    if seed is not None:            # a draw of the region's ensemble
+        params["generate"] = dict(params["generate"], seed=int(seed))
     if reg["model"] in ("network", "affine"):
         params.setdefault("base_dir", str(scene.base_dir))
     try:
