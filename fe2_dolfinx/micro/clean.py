@@ -262,7 +262,9 @@ def clean_network(net: Network, *, prune_dangling: bool = True, merge_tol: float
     meta["clean"] = report.as_dict() | {"prune_dangling": bool(prune_dangling),
                                         "merge_tol": float(merge_tol),
                                         "min_boundary_nodes": int(min_boundary_nodes)}
-    return Network(out_nodes, out_segs, out_bnd, fib, meta), report
+    # the input's record type (a SampleNetwork keeps its box)
+    return dataclasses.replace(net, nodes=out_nodes, segments=out_segs, boundary=out_bnd,
+                               fibril=fib, meta=meta), report
 
 
 def collapse_degree2(net: Network, straightness_tol: float = 1e-6) -> Network:

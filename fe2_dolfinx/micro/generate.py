@@ -69,7 +69,7 @@ from .network import Network
 log = logging.getLogger(__name__)
 
 __all__ = ["generate_network", "sample_axial_vonmises", "axial_vonmises_cdf", "GENERATOR_VERSION",
-           "KAPPA_MAX", "derived_seed", "SEED_STREAMS"]
+           "KAPPA_MAX", "derived_seed", "SEED_STREAMS", "generate_sample"]
 
 #: bumped whenever the same parameters could give a different network
 GENERATOR_VERSION = "fibrillogenesis-1"
@@ -84,8 +84,9 @@ _PARALLEL_TOL = 1e-12
 
 
 #: streams of :func:`derived_seed`: the draws of a micromesh ensemble within one run, the
-#: members of an ensemble of runs, the assignment of elements to the draws of an ensemble
-SEED_STREAMS = {"draw": 1, "run": 2, "assign": 3}
+#: members of an ensemble of runs, the assignment of elements to the draws of an ensemble, the
+#: whole-network samples of a scene
+SEED_STREAMS = {"draw": 1, "run": 2, "assign": 3, "sample": 4}
 
 
 def derived_seed(seed: int, stream: str, index: int) -> int:
@@ -99,7 +100,7 @@ def derived_seed(seed: int, stream: str, index: int) -> int:
 
     Args:
         seed: the base seed (≥ 0), e.g. a region's ``generate.seed``.
-        stream: a key of :data:`SEED_STREAMS` ("draw", "run" or "assign").
+        stream: a key of :data:`SEED_STREAMS` ("draw", "run", "assign" or "sample").
         index: the member (≥ 0).
 
     Raises:
@@ -205,12 +206,14 @@ def sample_axial_vonmises(u: np.ndarray, mean_angle_deg: float, kappa: float) ->
 
 
 # ------------------------------------------------------------------ geometry helpers
-def _edge_time(p: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(n,) distance from p (n,2) along unit d (n,2) to the unit square's edge."""
+def _edge_time(p: np.ndarray, d: np.ndarray, size=(1.0, 1.0)) -> np.ndarray:
+    """(n,) distance from p (n,2) along unit d (n,2) to the edge of the rectangle
+    [0, size[0]] × [0, size[1]] (default the unit square), and whether an x edge is first."""
+    a, b = float(size[0]), float(size[1])
     with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(d[:, 0] > 0, (1 - p[:, 0]) / d[:, 0],
+        tx = np.where(d[:, 0] > 0, (a - p[:, 0]) / d[:, 0],
                       np.where(d[:, 0] < 0, -p[:, 0] / d[:, 0], np.inf))
-        ty = np.where(d[:, 1] > 0, (1 - p[:, 1]) / d[:, 1],
+        ty = np.where(d[:, 1] > 0, (b - p[:, 1]) / d[:, 1],
                       np.where(d[:, 1] < 0, -p[:, 1] / d[:, 1], np.inf))
     return np.minimum(tx, ty), tx <= ty
 
@@ -243,6 +246,56 @@ def _crossings(p, d, t_minus, t_plus, chunk=4096):
         out_j.append(b)
         out_s.append(s[a, b])
         out_u.append(u[a, b])
+    return (np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_s),
+            np.concatenate(out_u))
+
+
+def _crossings_local(p, d, t_minus, t_plus, reach, size):
+    """:func:`_crossings` for lines whose tips reach at most ``reach`` from their sites:
+    two such lines can only cross within reach of both if their sites are closer than
+    ``2 reach``, so the sites are binned in cells of side ``2 reach`` and each cell is tested
+    against its own and the neighbouring cells only (the same crossings, in another order).
+    """
+    n = len(p)
+    h = 2.0 * float(reach)
+    nx = max(1, int(math.ceil(float(size[0]) / h)))
+    ny = max(1, int(math.ceil(float(size[1]) / h)))
+    cx = np.minimum((p[:, 0] / h).astype(np.int64), nx - 1)
+    cy = np.minimum((p[:, 1] / h).astype(np.int64), ny - 1)
+    cell = cy * nx + cx
+    order = np.argsort(cell, kind="stable")
+    start = np.searchsorted(cell[order], np.arange(nx * ny + 1))
+    out_i, out_j, out_s, out_u = [], [], [], []
+    for jy in range(ny):
+        for jx in range(nx):
+            c = jy * nx + jx
+            rows = order[start[c]:start[c + 1]]
+            if len(rows) == 0:
+                continue
+            nb = [order[start[yy * nx + xx]:start[yy * nx + xx + 1]]
+                  for yy in range(max(0, jy - 1), min(ny, jy + 2))
+                  for xx in range(max(0, jx - 1), min(nx, jx + 2))]
+            cols = np.concatenate(nb)
+            ii, jj = rows[:, None], cols[None, :]
+            rx = p[jj, 0] - p[ii, 0]
+            ry = p[jj, 1] - p[ii, 1]
+            dix, diy = d[ii, 0], d[ii, 1]
+            djx, djy = d[jj, 0], d[jj, 1]
+            den = dix * djy - diy * djx
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = (rx * djy - ry * djx) / den
+                u = (rx * diy - ry * dix) / den
+                ok = ((jj > ii) & (np.abs(den) > _PARALLEL_TOL)
+                      & (s > -t_minus[ii]) & (s < t_plus[ii])
+                      & (u > -t_minus[jj]) & (u < t_plus[jj]))
+            a, b = np.nonzero(ok)
+            out_i.append(rows[a])
+            out_j.append(cols[b])
+            out_s.append(s[a, b])
+            out_u.append(u[a, b])
+    if not out_i:
+        z = np.zeros(0)
+        return z.astype(np.int64), z.astype(np.int64), z, z
     return (np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_s),
             np.concatenate(out_u))
 
@@ -280,50 +333,30 @@ def _check_params(n_fibrils, kappa, mean_angle_deg, seed, growth_step, max_steps
     return int(n_fibrils), kappa, mean_angle_deg, int(seed), growth_step, max_steps
 
 
-def generate_network(n_fibrils: int, kappa: float = 0.0, mean_angle_deg: float = 0.0,
-                     seed: int = 0, *, growth_step: float | None = None,
-                     max_steps: int | None = None) -> Network:
-    """Grow a fibril network in the unit square by seeded fibrillogenesis (see module docstring).
+def _grow(p: np.ndarray, d: np.ndarray, size, t_limit: float, reach=None):
+    """Grow fibrils from sites p (n, 2) in directions d (n, 2) inside [0, size[0]] × [0,
+    size[1]] until they stop at another fibril, the edge or the time ``t_limit`` (the
+    algorithm of the module docstring).
 
     Args:
-        n_fibrils: number of nucleated fibrils (≥ 1). The paper uses about 130 to 1130.
-        kappa: axial von Mises concentration κ ≥ 0 (0: isotropic).
-        mean_angle_deg: mean fibril direction μ, degrees from the x axis (any real; axial, so
-            μ and μ + 180 are the same).
-        seed: non-negative integer seed of ``numpy.random.default_rng``.
-        growth_step: growth per step (RVE lengths). The generator is exact and event driven, so
-            this has no effect on its own; with ``max_steps`` it sets a growth time limit.
-        max_steps: with ``growth_step``: growth stops at time ``growth_step * max_steps``; tips
-            still growing then end free (interior nodes of degree 1, pruned by
-            :func:`~fe2_dolfinx.micro.clean.clean_network`).
+        reach: None (every line pair is a candidate), or any value: ``t_limit`` is finite and
+            only lines whose sites are within ``2 t_limit`` are tested (:func:`_crossings_local`;
+            the same network, far less work for a large sample).
 
     Returns:
-        The (uncleaned) :class:`Network`: ``nodes`` (2 n_fibrils, 2) in [0, 1]², ``segments``
-        (m, 2), ``boundary`` ids of tips that reached the edge, ``fibril`` (m,) fibril id per
-        segment, and ``meta`` with the generator version, all parameters, the seed, the axial
-        convention, counts and ``topology_sha1``.
-
-    Raises:
-        InputError: a parameter out of range (the message names it).
+        (nodes (2n, 2), segments (m, 2), edge tips (k,), fibril (m,), counts dict).
     """
-    n, kappa, mean_angle_deg, seed, growth_step, max_steps = _check_params(
-        n_fibrils, kappa, mean_angle_deg, seed, growth_step, max_steps)
-    t_limit = growth_step * max_steps if max_steps is not None else math.inf
-    if growth_step is not None and max_steps is None:
-        log.info("growth_step=%g has no effect without max_steps (exact event-driven growth)",
-                 growth_step)
-
-    rng = np.random.default_rng(seed)
-    p = rng.random((n, 2))
-    theta = sample_axial_vonmises(rng.random(n), mean_angle_deg, kappa)
-    d = np.column_stack([np.cos(theta), np.sin(theta)])
-
+    n = len(p)
     # tips: id 2f (direction −d), 2f + 1 (direction +d); tip times to the edge
-    t_plus, plus_x = _edge_time(p, d)
-    t_minus, minus_x = _edge_time(p, -d)
+    t_plus, plus_x = _edge_time(p, d, size)
+    t_minus, minus_x = _edge_time(p, -d, size)
 
     # candidate stop events: the later-arriving tip L at time T, the earlier tip E at time tE
-    ci, cj, cs, cu = _crossings(p, d, t_minus, t_plus)
+    if reach is None:
+        ci, cj, cs, cu = _crossings(p, d, t_minus, t_plus)
+    else:           # tips reach at most t_limit: only nearby lines can stop each other
+        ci, cj, cs, cu = _crossings_local(p, d, np.minimum(t_minus, t_limit),
+                                          np.minimum(t_plus, t_limit), t_limit, size)
     tip_i = 2 * ci + (cs > 0)
     tip_j = 2 * cj + (cu > 0)
     ti, tj = np.abs(cs), np.abs(cu)
@@ -384,9 +417,9 @@ def generate_network(n_fibrils: int, kappa: float = 0.0, mean_angle_deg: float =
     edge = np.flatnonzero(how == 1)
     x_first = np.where(np.arange(n_tips) % 2 == 1, plus_x[fib_of_tip], minus_x[fib_of_tip])
     ax = np.where(x_first[edge], 0, 1)
-    val = np.where(dirs[edge, ax] > 0, 1.0, 0.0)
+    val = np.where(dirs[edge, ax] > 0, np.asarray(size, float)[ax], 0.0)
     nodes[edge, ax] = val
-    np.clip(nodes, 0.0, 1.0, out=nodes)
+    np.clip(nodes, 0.0, np.asarray(size, float), out=nodes)
 
     # nodes on each fibril: its own two tips plus the tips that stopped on it
     xl = np.flatnonzero(how == 0)
@@ -402,6 +435,51 @@ def generate_network(n_fibrils: int, kappa: float = 0.0, mean_angle_deg: float =
     segments = np.column_stack([on_node[:-1][same], on_node[1:][same]])
     fibril = on_fib[:-1][same]
 
+    counts = {"n_crosslinks": int(len(xl)), "n_free_ends": int(np.count_nonzero(how == 2)),
+              "n_boundary_tips": int(len(edge)), "n_candidates": int(len(ev_T)),
+              "n_passed": int(n_rejected)}
+    return nodes, segments, edge, fibril, counts
+
+
+def generate_network(n_fibrils: int, kappa: float = 0.0, mean_angle_deg: float = 0.0,
+                     seed: int = 0, *, growth_step: float | None = None,
+                     max_steps: int | None = None) -> Network:
+    """Grow a fibril network in the unit square by seeded fibrillogenesis (see module docstring).
+
+    Args:
+        n_fibrils: number of nucleated fibrils (≥ 1). The paper uses about 130 to 1130.
+        kappa: axial von Mises concentration κ ≥ 0 (0: isotropic).
+        mean_angle_deg: mean fibril direction μ, degrees from the x axis (any real; axial, so
+            μ and μ + 180 are the same).
+        seed: non-negative integer seed of ``numpy.random.default_rng``.
+        growth_step: growth per step (RVE lengths). The generator is exact and event driven, so
+            this has no effect on its own; with ``max_steps`` it sets a growth time limit.
+        max_steps: with ``growth_step``: growth stops at time ``growth_step * max_steps``; tips
+            still growing then end free (interior nodes of degree 1, pruned by
+            :func:`~fe2_dolfinx.micro.clean.clean_network`).
+
+    Returns:
+        The (uncleaned) :class:`Network`: ``nodes`` (2 n_fibrils, 2) in [0, 1]², ``segments``
+        (m, 2), ``boundary`` ids of tips that reached the edge, ``fibril`` (m,) fibril id per
+        segment, and ``meta`` with the generator version, all parameters, the seed, the axial
+        convention, counts and ``topology_sha1``.
+
+    Raises:
+        InputError: a parameter out of range (the message names it).
+    """
+    n, kappa, mean_angle_deg, seed, growth_step, max_steps = _check_params(
+        n_fibrils, kappa, mean_angle_deg, seed, growth_step, max_steps)
+    t_limit = growth_step * max_steps if max_steps is not None else math.inf
+    if growth_step is not None and max_steps is None:
+        log.info("growth_step=%g has no effect without max_steps (exact event-driven growth)",
+                 growth_step)
+
+    rng = np.random.default_rng(seed)
+    p = rng.random((n, 2))
+    theta = sample_axial_vonmises(rng.random(n), mean_angle_deg, kappa)
+    d = np.column_stack([np.cos(theta), np.sin(theta)])
+
+    nodes, segments, edge, fibril, counts = _grow(p, d, (1.0, 1.0), t_limit)
     meta = {
         "generator": GENERATOR_VERSION,
         "n_fibrils": n,
@@ -412,12 +490,95 @@ def generate_network(n_fibrils: int, kappa: float = 0.0, mean_angle_deg: float =
         "max_steps": max_steps,
         "axial_convention": "p(theta) ~ exp(kappa*cos(2*(theta-mu))) on [0, pi): "
                             "2*theta ~ VonMises(2*mu, kappa)",
-        "n_crosslinks": int(len(xl)),
-        "n_free_ends": int(np.count_nonzero(how == 2)),
-        "n_boundary_tips": int(len(edge)),
+        **{k: counts[k] for k in ("n_crosslinks", "n_free_ends", "n_boundary_tips")},
         "topology_sha1": hashlib.sha1(np.ascontiguousarray(segments, dtype="<i8").tobytes()
                                       + np.ascontiguousarray(edge, dtype="<i8").tobytes()).hexdigest(),
     }
-    log.debug("generated %d fibrils: %d candidate crossings, %d passed, %d crosslinks, %d edge tips",
-              n, len(ev_T), n_rejected, len(xl), len(edge))
+    log.debug("generated %d fibrils: %s", n, counts)
     return Network(nodes, segments, edge, fibril, meta)
+
+
+#: first growth-time limit of :func:`generate_sample`, in mean site spacings (``1/√density``);
+#: doubled until no tip reaches it, so the network is the one unlimited growth gives
+SAMPLE_REACH0 = 8.0
+
+
+def generate_sample(size, density: float, kappa: float = 0.0, mean_angle_deg: float = 0.0,
+                    seed: int = 0):
+    """Grow a fibril network filling the rectangle ``[0, a] × [0, b]`` by the same
+    fibrillogenesis law as :func:`generate_network` (the whole-network reference).
+
+    ``n = round(density · a · b)`` sites are drawn uniformly in the rectangle (``rng.random((n,
+    2)) · size``, then one uniform per fibril for its direction, as in the unit square); the
+    fibrils grow from both tips until they stop at another fibril or at the sample's edge. With
+    lengths in averaging lengths and ``density`` the RVE's fibril count, the sample holds the
+    RVE's law at the RVE's nucleation density (``docs/theory.md`` §10).
+
+    The growth is computed with a time limit ``T`` (first ``SAMPLE_REACH0 / √density``), which
+    lets only lines with sites closer than ``2T`` be tested against each other; if any tip is
+    still growing at ``T``, ``T`` is doubled and the growth recomputed. The result is exactly
+    the network of unlimited growth (up to ``T`` the growth is the same, and no tip grows
+    past it), at a cost about linear in n instead of n².
+
+    Args:
+        size: (a, b) sides of the sample (RVE lengths: averaging lengths).
+        density: sites per unit area (the RVE's fibril count), > 0.
+        kappa, mean_angle_deg, seed: as :func:`generate_network`.
+
+    Returns:
+        The uncleaned :class:`~.network.SampleNetwork` (``boundary``: every tip that reached an
+        edge), meta as :func:`generate_network`'s plus ``size``, ``density``, ``reach``.
+
+    Raises:
+        InputError: a parameter out of range.
+    """
+    from .network import SampleNetwork
+    try:
+        a, b = (float(v) for v in size)
+    except (TypeError, ValueError):
+        raise InputError(f"size: expected two positive lengths (a, b), got {size!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+        raise InputError(f"size: expected two positive lengths (a, b), got {size!r}")
+    try:
+        density = float(density)
+    except (TypeError, ValueError):
+        raise InputError(f"density: expected a positive number, got {density!r}") from None
+    if not (math.isfinite(density) and density > 0):
+        raise InputError(f"density: expected a positive number (sites per unit area), got "
+                         f"{density!r}")
+    n = max(1, int(round(density * a * b)))
+    n, kappa, mean_angle_deg, seed, _, _ = _check_params(n, kappa, mean_angle_deg, seed,
+                                                         None, None)
+    rng = np.random.default_rng(seed)
+    p = rng.random((n, 2)) * np.array([a, b])
+    theta = sample_axial_vonmises(rng.random(n), mean_angle_deg, kappa)
+    d = np.column_stack([np.cos(theta), np.sin(theta)])
+    reach = SAMPLE_REACH0 / math.sqrt(density)
+    while True:
+        if 2.0 * reach >= max(a, b) * math.sqrt(2.0):       # every pair is a candidate
+            nodes, segments, edge, fibril, counts = _grow(p, d, (a, b), math.inf)
+            reach = math.inf
+            break
+        nodes, segments, edge, fibril, counts = _grow(p, d, (a, b), reach, reach=True)
+        if counts["n_free_ends"] == 0:
+            break
+        log.debug("generate_sample: %d tips still growing at %.3g; doubling the limit",
+                  counts["n_free_ends"], reach)
+        reach *= 2.0
+    meta = {
+        "generator": GENERATOR_VERSION,
+        "n_fibrils": n,
+        "kappa": kappa,
+        "mean_angle_deg": mean_angle_deg,
+        "seed": seed,
+        "size": [a, b],
+        "density": density,
+        "reach": reach,
+        "axial_convention": "p(theta) ~ exp(kappa*cos(2*(theta-mu))) on [0, pi): "
+                            "2*theta ~ VonMises(2*mu, kappa)",
+        **{k: counts[k] for k in ("n_crosslinks", "n_free_ends", "n_boundary_tips")},
+        "topology_sha1": hashlib.sha1(np.ascontiguousarray(segments, dtype="<i8").tobytes()
+                                      + np.ascontiguousarray(edge, dtype="<i8").tobytes()).hexdigest(),
+    }
+    log.debug("generated a %g x %g sample with %d fibrils: %s", a, b, n, counts)
+    return SampleNetwork(nodes, segments, edge, fibril, meta, (a, b))

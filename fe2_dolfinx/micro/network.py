@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,7 +31,7 @@ from ..errors import NetworkFormatError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Network", "load_network", "save_network", "BOUNDARY_TOL"]
+__all__ = ["Network", "SampleNetwork", "load_network", "save_network", "BOUNDARY_TOL"]
 
 #: distance from the edge (RVE units) within which a listed boundary node must lie
 BOUNDARY_TOL = 1e-9
@@ -74,10 +75,15 @@ class Network:
             raise NetworkFormatError(f"nodes: expected shape (n, 2), got {self.nodes.shape}")
         if not np.all(np.isfinite(self.nodes)):
             raise NetworkFormatError("nodes: expected finite coordinates, got NaN/inf")
-        lo, hi = self.nodes.min(initial=0.0), self.nodes.max(initial=1.0)
-        if lo < -BOUNDARY_TOL or hi > 1 + BOUNDARY_TOL:
+        a, b = self.extent
+        xlo, ylo = self.nodes.min(axis=0, initial=0.0) if n > 0 else (0.0, 0.0)
+        xhi, yhi = self.nodes.max(axis=0, initial=0.0) if n > 0 else (0.0, 0.0)
+        if min(xlo, ylo) < -BOUNDARY_TOL or xhi > a + BOUNDARY_TOL or yhi > b + BOUNDARY_TOL:
+            lo, hi = min(xlo, ylo), max(xhi, yhi)
+            where = ("[0, 1] (unit-square RVE)" if (a, b) == (1.0, 1.0)
+                     else f"[0, {a}] x [0, {b}] (the sample)")
             raise NetworkFormatError(
-                f"nodes: expected coordinates in [0, 1] (unit-square RVE), got range [{lo}, {hi}]")
+                f"nodes: expected coordinates in {where}, got range [{lo}, {hi}]")
         if self.segments.ndim != 2 or self.segments.shape[1] != 2:
             raise NetworkFormatError(f"segments: expected shape (m, 2), got {self.segments.shape}")
         if len(self.segments) == 0:
@@ -98,17 +104,23 @@ class Network:
         if self.boundary.min() < 0 or self.boundary.max() >= n:
             raise NetworkFormatError(f"boundary: expected node ids in [0, {n - 1}]")
         xb = self.nodes[self.boundary]
-        dist = np.min(np.stack([xb[:, 0], 1 - xb[:, 0], xb[:, 1], 1 - xb[:, 1]]), axis=0)
+        dist = np.min(np.stack([xb[:, 0], a - xb[:, 0], xb[:, 1], b - xb[:, 1]]), axis=0)
         if np.any(dist > 1e-6):
             k = int(np.argmax(dist))
             raise NetworkFormatError(
                 f"boundary: node {self.boundary[k]} at {xb[k]} is not on the RVE edge "
-                f"(distance {dist[k]:.3g}); expected a coordinate equal to 0 or 1")
+                f"(distance {dist[k]:.3g}); expected a coordinate equal to 0 or "
+                f"{'1' if (a, b) == (1.0, 1.0) else f'the side ({a}, {b})'}")
         if self.fibril.shape != (len(self.segments),):
             raise NetworkFormatError(
                 f"fibril: expected shape ({len(self.segments)},), got {self.fibril.shape}")
 
     # ------------------------------------------------------------- properties
+    @property
+    def extent(self) -> tuple:
+        """(a, b): the network fills [0, a] × [0, b]; (1, 1), the unit-square RVE."""
+        return (1.0, 1.0)
+
     @property
     def n_nodes(self) -> int:
         return int(self.nodes.shape[0])
@@ -168,6 +180,38 @@ class Network:
     def summary(self) -> str:
         return (f"{self.n_nodes} nodes, {self.n_segments} segments, {len(self.boundary)} boundary "
                 f"nodes, total length {self.total_length:.4g}")
+
+
+@dataclass(frozen=True, eq=False)
+class SampleNetwork(Network):
+    """A fibril network filling a rectangular sample ``[0, a] × [0, b]`` (the whole-network
+    reference, :mod:`~fe2_dolfinx.micro.dns`), in the RVE length unit (one averaging length).
+
+    As :class:`Network`, but the box is ``size`` instead of the unit square, and ``boundary``
+    holds the prescribed (gripped) nodes only, each on an edge of the box.
+
+    Attributes:
+        size: (a, b), the sample's sides in averaging lengths.
+    """
+
+    size: tuple = (1.0, 1.0)
+
+    def __post_init__(self):
+        a, b = (float(v) for v in self.size)
+        if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+            raise NetworkFormatError(f"size: expected two positive lengths, got {self.size!r}")
+        object.__setattr__(self, "size", (a, b))
+        super().__post_init__()
+
+    @property
+    def extent(self) -> tuple:
+        return self.size
+
+    def with_meta(self, **updates) -> "SampleNetwork":
+        meta = dict(self.meta)
+        meta.update(updates)
+        return SampleNetwork(self.nodes, self.segments, self.boundary, self.fibril, meta,
+                             self.size)
 
 
 def _str_entry(z, key):
