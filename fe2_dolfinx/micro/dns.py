@@ -51,6 +51,8 @@ SIDES = ("left", "right", "bottom", "top")
 #: both limits, at the same equilibria (grip forces equal to 1e-4 of the force). The crossing
 #: check, the angular-gap limit and the line search stay.
 DNS_NEWTON = {"max_dstretch": math.inf, "max_rotation": math.inf}
+#: a step that would leave less than this fraction of itself before a stop goes to the stop
+SLIVER = 0.3
 #: the tangent predictor's largest free-node move, in multiples of the step's largest grip move
 #: (as the RVE's: a floppy part's sensitivities can be huge)
 PREDICTOR_LIMIT = 2.0
@@ -345,7 +347,7 @@ def solve_load_path(model: WholeNetwork, path: DNSLoadPath = DNSLoadPath(), on_s
     while lam < path.target - 1e-12:
         nxt = next(s for s in stops if s > lam + 1e-12)
         trial = min(lam + dlam, nxt)
-        if nxt - trial < 1e-3 * dlam:                 # no sliver step before a stop
+        if nxt - trial < SLIVER * dlam:               # no sliver step before a stop
             trial = nxt
         d = trial - lam
         t0, c0 = time.perf_counter(), time.process_time()

@@ -16,6 +16,9 @@ Functions:
   drawn inside it (Fig. 5, Fig. 7), regions other than the first shaded.
 * :func:`plot_rve_closeups`: the deformed micromeshes of chosen elements, large (Fig. 9).
 * :func:`plot_force_curves`: force vs displacement of several runs (Fig. 8).
+* :func:`plot_bands`: ensembles of runs (:func:`~fe2_dolfinx.scenes.study.run_ensemble`):
+  mean ± spread (and min-max) of grip force, central γ and φ, force ratios, as bands.
+* :func:`plot_cost_error`: a speed-error study's log-log figure of CPU time against error.
 
 Command line: ``python -m fe2_dolfinx.scenes.postprocess RUN_DIR [RUN_DIR ...]`` writes the
 figures of each run into its folder (and, for several, ``force_curves.png`` into the first).
@@ -31,7 +34,8 @@ import numpy as np
 
 __all__ = ["read_forces", "read_probe", "run_summary", "plot_force_birefringence",
            "plot_extinction", "plot_deformed_micromeshes", "plot_rve_closeups",
-           "plot_force_curves", "snapshot_files", "postprocess_run"]
+           "plot_force_curves", "snapshot_files", "postprocess_run", "plot_bands",
+           "plot_cost_error"]
 
 _POLY = [0, 1, 3, 2]                 # dolfinx Q1 vertex order -> polygon order
 
@@ -311,6 +315,124 @@ def plot_force_curves(run_dirs: dict, out, xlabel="grip displacement (mm)", use=
     ax.set_ylabel("grip force (α units)")
     ax.legend(fontsize=8)
     ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+def _band(ax, x, data, label, color):
+    """Mean line, ± one standard deviation band and a light min-max band of (members, n)."""
+    data = np.asarray(data, float)
+    ok = np.isfinite(data)
+    n = ok.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.nansum(np.where(ok, data, 0), axis=0) / np.maximum(n, 1)
+        sd = np.sqrt(np.nansum(np.where(ok, (data - mean) ** 2, 0), axis=0)
+                     / np.maximum(n - 1, 1))
+    sel = n > 0
+    x, mean, sd = np.asarray(x)[sel], mean[sel], sd[sel]
+    ax.plot(x, mean, "-o", ms=3, color=color, label=f"{label} (mean of {int(n.max())})")
+    if data.shape[0] > 1:
+        ax.fill_between(x, mean - sd, mean + sd, color=color, alpha=0.25, lw=0)
+        lo = np.nanmin(np.where(ok, data, np.nan)[:, sel], axis=0)
+        hi = np.nanmax(np.where(ok, data, np.nan)[:, sel], axis=0)
+        ax.fill_between(x, lo, hi, color=color, alpha=0.1, lw=0)
+
+
+def plot_bands(data: dict, ratios: dict, outdir) -> list:
+    """Figures of an ensemble of runs: ``ensemble_force.png`` (grip force per scene),
+    ``ensemble_probe.png`` (central γ and φ), ``ensemble_ratios.png`` (force ratios to the
+    first scene, member by member). ``data``: scene -> {strain, F, gamma, phi} with
+    (members, loads) arrays; band: ± one standard deviation, light: min to max."""
+    plt = _plt()
+    outdir = Path(outdir)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    outs = []
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for k, (name, d) in enumerate(data.items()):
+        _band(ax, 100 * np.asarray(d["strain"]), d["F"], name, colors[k % len(colors)])
+    ax.set_xlabel("grip strain (%)")
+    ax.set_ylabel("grip force (α units)")
+    ax.legend(fontsize=8)
+    ax.set_title("ensemble of runs: grip force (band: ± 1 sd, light: min-max)", fontsize=9)
+    fig.tight_layout()
+    outs.append(outdir / "ensemble_force.png")
+    fig.savefig(outs[-1], dpi=120)
+    plt.close(fig)
+    fig, axs = plt.subplots(1, 2, figsize=(10.0, 4.0))
+    for k, (name, d) in enumerate(data.items()):
+        e = 100 * np.asarray(d["strain"])
+        _band(axs[0], e, d["gamma"], name, colors[k % len(colors)])
+        _band(axs[1], e, d["phi"], name, colors[k % len(colors)])
+    axs[0].set_ylabel("γ (central element)")
+    axs[1].set_ylabel("φ (deg, central element)")
+    for a in axs:
+        a.set_xlabel("grip strain (%)")
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    outs.append(outdir / "ensemble_probe.png")
+    fig.savefig(outs[-1], dpi=120)
+    plt.close(fig)
+    if ratios:
+        first = next(iter(data))
+        fig, ax = plt.subplots(figsize=(6.4, 4.4))
+        for k, (name, r) in enumerate(ratios.items()):
+            _band(ax, 100 * np.asarray(data[first]["strain"]), r, name,
+                  colors[(k + 1) % len(colors)])
+        ax.set_xlabel("grip strain (%)")
+        ax.set_ylabel("grip force ratio")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+        ax.set_title("force ratios, member by member", fontsize=9)
+        fig.tight_layout()
+        outs.append(outdir / "ensemble_ratios.png")
+        fig.savefig(outs[-1], dpi=120)
+        plt.close(fig)
+    return outs
+
+
+def plot_cost_error(table: list, strains, out, ref_name: str, ref_desc: str = ""):
+    """Log-log CPU seconds against |grip force error| at the largest strain each row reached
+    (error bar: the row's spread), one marker per row, the reference's cost as a line."""
+    plt = _plt()
+    fig, axs = plt.subplots(1, 2, figsize=(11.0, 4.6))
+    ref = next((t for t in table if t["name"] == ref_name), None)
+    for t in table:
+        if t["name"] == ref_name:
+            continue
+        err = np.asarray(t["F_err"], float)
+        j = np.flatnonzero(np.isfinite(err))
+        if not len(j) or not np.isfinite(t["cpu_s"]) or t["cpu_s"] <= 0:
+            continue
+        j = j[-1]
+        e, s = abs(err[j]), t["F_spread"][j]
+        axs[0].errorbar([t["cpu_s"]], [max(e, 1e-6)],
+                        yerr=None if not np.isfinite(s) else [[min(s, 0.9 * max(e, 1e-6))],
+                                                              [s]],
+                        fmt="o", ms=4, capsize=2)
+        axs[0].annotate(f"{t['name']} ({100 * strains[j]:g}%)", (t["cpu_s"], max(e, 1e-6)),
+                        fontsize=6, xytext=(3, 2), textcoords="offset points")
+        pe, ps = t["phi_err"][-1], t["phi_spread"][-1]
+        if np.isfinite(pe):
+            axs[1].errorbar([t["cpu_s"]], [max(abs(pe), 1e-3)],
+                            yerr=None if not np.isfinite(ps) else [[min(ps, 0.9 * max(abs(pe),
+                                                                                  1e-3))], [ps]],
+                            fmt="s", ms=4, capsize=2)
+            axs[1].annotate(t["name"], (t["cpu_s"], max(abs(pe), 1e-3)), fontsize=6,
+                            xytext=(3, 2), textcoords="offset points")
+    for a, lab in zip(axs, ("|grip force error| (relative)", "|φ error| (deg, central element)")):
+        a.set_xscale("log")
+        a.set_yscale("log")
+        a.set_xlabel("CPU seconds (all runs of the row)")
+        a.set_ylabel(lab)
+        if ref is not None and np.isfinite(ref["cpu_s"]) and ref["cpu_s"] > 0:
+            a.axvline(ref["cpu_s"], color="k", ls=":", lw=1)
+            a.axvline(0.2 * ref["cpu_s"], color="0.6", ls=":", lw=1)
+    axs[0].axhline(0.02, color="0.6", ls=":", lw=1)
+    desc = (ref_desc or ref_name).replace("`", "")
+    fig.suptitle(f"cost against error; reference: {desc} (dotted: its CPU "
+                 f"time and 20 % of it; 2 % error)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

@@ -1,0 +1,201 @@
+"""The study commands: study files and default variants (fast), and the quick speed-error study
+and an ensemble of runs end to end (slow: they start one process per run)."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from fe2_dolfinx.errors import InputError
+from fe2_dolfinx.micro.generate import derived_seed
+from fe2_dolfinx.scenes import load_scene
+from fe2_dolfinx.scenes.study import (_errors, _strain_loads, _with_stops, default_variants,
+                                      load_study, member_raw)
+
+
+def test_packaged_study_and_its_quick_subset():
+    full = load_study("case2_speed_error")
+    names = [v.name for v in full.variants]
+    assert full.reference == "dns" and full.strains == [0.1, 0.2, 0.3, 0.5]
+    for group in ("mesh", "RVE size", "realisations", "Q", "H", "affine", "load increment",
+                  "micro tolerance", "ensemble"):
+        assert any(v.group == group for v in full.variants), group
+    assert {"mesh 6x10", "mesh 9x15", "fibrils 130", "fibrils 850"} <= set(names)
+    q = load_study("case2_speed_error", quick=True)
+    assert q.strains == [0.05, 0.1] and len(q.variants) < len(full.variants)
+    assert any("fibrils=20" in s for s in q.set)
+
+
+def test_default_variants_of_a_scene():
+    sc = load_scene("case2_dns", create_models=False)
+    v = default_variants(sc.raw)
+    names = [x.name for x in v]
+    assert names[0] == "base" and "mesh x2" in names and "mesh x3" in names
+    assert "fibrils 500" not in names and "fibrils 850" in names     # the base size is base
+    ens = [x for x in v if x.group == "ensemble"]
+    assert [x.set for x in ens] == [["regions[0].ensemble=4"], ["regions[0].ensemble=15"]]
+    assert next(x for x in v if x.name == "realisations").seeds == 3
+    st = load_study("case2_dns", quick=True)
+    assert st.reference == "dns" and len(st.variants) < len(v)
+
+
+def test_study_file_errors(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('[study]\nscene = "case2_dns"\nreference = "nope"\n'
+                 '[[variants]]\nname = "base"\n')
+    with pytest.raises(InputError, match="reference: expected \"dns\" or a variant name"):
+        load_study(p)
+    p.write_text('[study]\nscene = "case2_dns"\ncolour = 1\n')
+    with pytest.raises(InputError, match="study.study.colour: unknown key"):
+        load_study(p)
+    p.write_text('[study]\nscene = "case2_dns"\n[[variants]]\nname = "a"\nseeds = 0\n')
+    with pytest.raises(InputError, match="seeds expected an integer >= 1"):
+        load_study(p)
+
+
+def test_members_get_derived_seeds_and_common_stops():
+    raw = load_scene("case2_dns", create_models=False).raw
+    assert member_raw(raw, 0) == raw
+    m1 = member_raw(raw, 1)
+    assert m1["regions"][0]["params"]["generate"]["seed"] == derived_seed(1, "run", 1)
+    assert raw["regions"][0]["params"]["generate"]["seed"] == 1      # not modified
+    sc = load_scene("case2_dns", create_models=False)
+    loads, strains, L = _strain_loads(sc, [0.1, 0.2, 0.3, 0.5, 0.7])
+    assert strains == [0.1, 0.2, 0.3, 0.5] and L == 0.6
+    np.testing.assert_allclose(loads, [0.2, 0.4, 0.6, 1.0])
+    assert _with_stops(raw, loads)["load"]["stops"] == [0.2, 0.4, 0.6]
+
+
+def test_error_arithmetic():
+    nan = math.nan
+    rows = {"dns": {"group": "reference", "runs": 1, "status": ["completed"], "wall_s": 10.0,
+                    "cpu_s": 8.0, "micro_iterations": 5, "F": np.array([[2.0, 4.0]]),
+                    "phi": np.array([[nan, nan]]), "probe": None,
+                    "phi_by_mesh": {"mesh_3x5": np.array([[80.0, 85.0]])}},
+            "a": {"group": "x", "runs": 2, "status": ["completed"] * 2, "wall_s": 2.0,
+                  "cpu_s": 1.0, "micro_iterations": 100,
+                  "F": np.array([[2.2, 5.0], [1.8, 3.0]]),
+                  "phi": np.array([[81.0, 179.0], [79.0, 1.0]]), "probe": "mesh_3x5",
+                  "phi_by_mesh": None}}
+    t = {r["name"]: r for r in _errors(rows, "dns", [0.1, 0.2])}
+    assert t["dns"]["F_err"] == [0.0, 0.0]
+    np.testing.assert_allclose(t["a"]["F_err"], [0.0, 0.0])          # means 2.0, 4.0
+    np.testing.assert_allclose(t["a"]["F_spread"], [np.std([2.2, 1.8], ddof=1) / 2,
+                                                    np.std([5.0, 3.0], ddof=1) / 4])
+    assert t["a"]["cost_ratio"] == pytest.approx(1.0 / 8.0)
+    assert t["a"]["phi_err"][0] == pytest.approx(0.0)
+    # axial angles: the mean of 179 and 1 deg is 0 (not 90), 85 deg off the reference's 85
+    assert t["a"]["phi"][1] == pytest.approx(0.0, abs=1e-9) or \
+        t["a"]["phi"][1] == pytest.approx(180.0)
+    assert t["a"]["phi_err"][1] == pytest.approx(-85.0)
+    assert t["a"]["phi_spread"][1] == pytest.approx(1.0, rel=1e-3)    # ±1 deg about 0
+
+
+# ------------------------------------------------------------------------ end to end (slow)
+@pytest.mark.slow
+@pytest.mark.serial
+def test_quick_speed_error_study(tmp_path):
+    from fe2_dolfinx.cli import main
+    out = tmp_path / "study"
+    assert main(["-q", "study", "speed-error", "case2_speed_error", "--quick",
+                 "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "table.csv")))
+    q = load_study("case2_speed_error", quick=True)
+    assert [r["variant"] for r in rows] == ["dns"] + [v.name for v in q.variants]
+    strains = ["5%", "10%"]
+    for k in ["variant", "runs", "wall_s", "cpu_s", "cost_ratio", "micro_iterations"] + \
+            [f"F_err@{s}" for s in strains] + ["phi_err_deg@10%", "phi_spread_deg@10%"]:
+        assert k in rows[0], k
+    ref = rows[0]
+    Fr = [float(ref[f"F@{s}"]) for s in strains]
+    assert all(math.isfinite(f) and f > 0 for f in Fr)
+    assert [float(ref[f"F_err@{s}"]) for s in strains] == [0.0, 0.0]
+    for r in rows:
+        assert r["status"] == "completed", r
+        wall, cpu = float(r["wall_s"]), float(r["cpu_s"])
+        assert math.isfinite(wall) and math.isfinite(cpu) and wall > 0 and cpu > 0
+        assert float(r["cost_ratio"]) == pytest.approx(cpu / float(ref["cpu_s"]), rel=1e-9)
+        for s, fr in zip(strains, Fr):
+            F, e = float(r[f"F@{s}"]), float(r[f"F_err@{s}"])
+            assert math.isfinite(F) and F > 0
+            assert e == pytest.approx(F / fr - 1.0, rel=1e-9, abs=1e-12)
+        if r["variant"] != "dns":
+            pe = float(r["phi_err_deg@10%"])
+            assert math.isfinite(pe) and -90 < pe <= 90
+        spread = r["F_spread@10%"]
+        if int(r["runs"]) > 1:
+            assert math.isfinite(float(spread)) and float(spread) > 0
+        else:
+            assert spread in ("", "nan")
+        its = int(r["micro_iterations"])
+        assert (its == 0) if r["variant"] == "affine" else its > 0
+    md = (out / "table.md").read_text()
+    assert "Reference: the whole network of the sample" in md
+    assert all(f"| {r['variant']} |" in md for r in rows) and "Rows within 2 %" in md
+    assert (out / "cost_error.png").stat().st_size > 1000
+    rec = json.loads((out / "study.json").read_text())
+    assert rec["finished"] and not any(any(r["reused"]) for r in rec["rows"].values())
+    # called again: every run is reused, the table is the same
+    assert main(["-q", "study", "speed-error", "case2_speed_error", "--quick",
+                 "--out", str(out)]) == 0
+    rec2 = json.loads((out / "study.json").read_text())
+    assert all(all(r["reused"]) for r in rec2["rows"].values())
+    assert list(csv.DictReader(open(out / "table.csv")))[1]["F@10%"] == rows[1]["F@10%"]
+
+
+_TINY = """
+[scene]
+name = "{name}"
+[mesh]
+size = [0.2, 0.3]
+divisions = [1, 2]
+[[regions]]
+name = "tissue"
+model = "network"
+select = "all"
+[regions.params]
+generate = {{ fibrils = 20, kappa = {kappa}, mean_angle = {mean}, seed = {seed} }}
+K = 0.005
+rotation = "energy"
+averaging_length = 0.1
+[[bcs]]
+boundary = "left"
+type = "clamped"
+[[bcs]]
+boundary = "right"
+type = "displacement"
+displacement = [0.02, 0.0]
+[load]
+initial_step = 0.5
+max_step = 0.5
+[physics]
+use_Q = true
+higher_order = true
+[output]
+xdmf = false
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.serial
+def test_ensemble_of_runs_bands_and_ratios(tmp_path):
+    from fe2_dolfinx.scenes.study import run_ensemble
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text(_TINY.format(name="soft", kappa=0.8, mean=52.1, seed=11))
+    b.write_text(_TINY.format(name="stiff", kappa=1.5, mean=0.0, seed=12))
+    res = run_ensemble([a, b], 2, tmp_path / "ens", points=2)
+    rows = list(csv.DictReader(open(tmp_path / "ens" / "ensemble.csv")))
+    qty = {(r["scene"], r["quantity"]) for r in rows}
+    assert {("soft", "F"), ("stiff", "F"), ("soft", "phi"), ("stiff/soft", "F_ratio")} <= qty
+    F = np.array(res["data"]["soft"]["F"])
+    assert F.shape == (2, 2) and np.all(np.isfinite(F)) and not np.allclose(F[0], F[1])
+    r = [x for x in rows if x["quantity"] == "F_ratio"]
+    ratio = np.array(res["data"]["stiff"]["F"]) / F
+    np.testing.assert_allclose([float(x["mean"]) for x in r], ratio.mean(axis=0))
+    np.testing.assert_allclose([float(x["sd"]) for x in r], ratio.std(axis=0, ddof=1))
+    for f in res["figures"]:
+        assert (tmp_path / "ens" / f).stat().st_size > 1000 if not f.startswith("/") else \
+            __import__("pathlib").Path(f).stat().st_size > 1000
