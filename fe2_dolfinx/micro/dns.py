@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InputError
 from .clean import clean_network
 from .equilibrium import NetworkMechanics, NetworkTopology, NewtonOptions, minimize_energy, \
-    solve_equilibrium
+    solve_equilibrium, solve_stabilized
 from .generate import generate_sample
 from .laws import AngularSpring, ExponentialLaw
 from .network import SampleNetwork
@@ -187,8 +187,9 @@ class WholeNetwork:
         cap: "macro" (the grips' nominal homogeneous stretch + ``cap_offset``, the RVE's rule
             applied to the sample as a whole), a number (a fixed cap) or None.
         newton: Newton options (default: the RVE's with :data:`DNS_NEWTON`).
-        solver: "auto" (the energy descent for energy-based rotations, residual Newton for the
-            chord model, as the RVE), "minimize" or "newton".
+        solver: "auto" (as the RVE: the energy descent for energy-based rotations, the
+            stabilised Newton for the chord model), "minimize", "stabilized" or "newton"
+            (damped residual Newton).
         backend: the engine backend ("auto", "numba", "numpy").
     """
 
@@ -206,10 +207,10 @@ class WholeNetwork:
 
     def __post_init__(self):
         if self.solver == "auto":
-            self.solver = "newton" if self.rotation == "chord" else "minimize"
-        if self.solver not in ("newton", "minimize"):
-            raise InputError(f"solver: expected 'auto', 'newton' or 'minimize', got "
-                             f"{self.solver!r}")
+            self.solver = "stabilized" if self.rotation == "chord" else "minimize"
+        if self.solver not in ("newton", "minimize", "stabilized"):
+            raise InputError(f"solver: expected 'auto', 'newton', 'minimize' or 'stabilized', "
+                             f"got {self.solver!r}")
         if self.solver == "minimize" and self.rotation == "chord":
             raise InputError("solver = 'minimize' needs an energy: the chord model has none")
         self.topo = NetworkTopology(self.network, self.rotation)
@@ -293,6 +294,9 @@ class WholeNetwork:
         if self.solver == "minimize":
             return minimize_energy(self.mech, x0, cap, self.newton, theta_ref=th,
                                    max_iter=max_iter)
+        if self.solver == "stabilized":
+            return solve_stabilized(self.mech, x0, cap, self.newton, theta_ref=th,
+                                    max_iter=max_iter)
         opts = NewtonOptions(**{**self.newton.__dict__, "max_iter": max_iter})
         return solve_equilibrium(self.mech, x0, cap, opts, theta_ref=th)
 
@@ -409,9 +413,10 @@ def solve_load_path(model: WholeNetwork, path: DNSLoadPath = DNSLoadPath(), on_s
         K = eq.K
         rate = model.tangent_rate(x, lam, theta, K)
         stable = None
-        if model.rotation != "chord" and topo.nf:
+        if topo.nf:        # all pivots positive (chord model: of its LDU, as the RVE's verdict)
             lu = model.mech.factorize(np.ascontiguousarray(K[:, topo.kslice("ii")]))
-            stable = bool(lu.negative_pivots()[0] == 0)
+            neg = int(lu.negative_pivots()[0])
+            stable = None if neg < 0 else neg == 0
         rec = DNSStep(step=k, load=lam, dlam=d, reactions=model.reactions(eq.g[0]),
                       displacement=model.grip_displacements(lam), iterations=its,
                       residual=float(eq.residual[0]), cutbacks=cut,
