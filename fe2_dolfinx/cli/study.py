@@ -37,7 +37,8 @@ def add_parser(subparsers) -> None:
     s.add_argument("--only", nargs="+", default=None, metavar="NAME",
                    help="run these variants only (and the reference)")
     s.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY=VALUE", help="override a scene key for every run")
+                   metavar="KEY=VALUE", help="override a scene key for every run "
+                   "(regions[*].KEY: every region)")
     s.add_argument("--ranks", type=int, default=None, help="MPI ranks per FE² run")
     s.add_argument("--list", action="store_true", help="list the variants and stop")
     s.set_defaults(func=_speed_error)
@@ -51,7 +52,8 @@ def add_parser(subparsers) -> None:
     e.add_argument("--points", type=int, default=10, help="loads on the common grid")
     e.add_argument("--out", default=None, help="output folder")
     e.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY=VALUE", help="override a scene key for every run")
+                   metavar="KEY=VALUE", help="override a scene key for every run "
+                   "(regions[*].KEY: every region of each scene)")
     e.add_argument("--ranks", type=int, default=1, help="MPI ranks per run")
     e.set_defaults(func=_ensemble)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])

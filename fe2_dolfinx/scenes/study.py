@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SceneError
-from .schema import apply_override, load_scene
+from .schema import apply_override, parse_scene
 
 log = logging.getLogger(__name__)
 
@@ -200,7 +200,7 @@ def load_study(path, quick: bool = False, overrides=()) -> Study:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"study file {str(p)!r}: invalid TOML: {exc}") from exc
     if "study" not in raw:                       # a scene: the default variants
-        scene = load_scene(p, list(overrides), create_models=False)
+        scene = parse_scene(_overridden(p, overrides), p, create_models=False)
         strains, sets = list(DEFAULT_STRAINS), list(overrides)
         if quick:
             strains = list(QUICK_STRAINS)
@@ -226,7 +226,7 @@ def load_study(path, quick: bool = False, overrides=()) -> Study:
     sets = list(st.get("set", [])) + list(overrides)
     strains = [float(s) for s in st.get("strains", DEFAULT_STRAINS)]
     if not variants:
-        variants = default_variants(load_scene(scene_path, sets, create_models=False).raw)
+        variants = default_variants(_overridden(scene_path, sets))
     if quick:
         q = dict(raw.get("quick", {}))
         badq = sorted(set(q) - {"set", "variants", "strains", "dns_seeds"})
@@ -306,10 +306,24 @@ def _with_stops(raw: dict, loads) -> dict:
     return raw
 
 
+def _expand(raw: dict, assignment: str) -> list:
+    """``regions[*].KEY=VALUE`` (and ``bcs[*]``) -> one assignment per entry of that array
+    of the scene (so one override fits scenes with different numbers of regions, e.g. the
+    three samples of scene 3)."""
+    key = assignment.split("=", 1)[0]
+    for table in ("regions", "bcs"):
+        if key.startswith(f"{table}[*]"):
+            n = len(raw.get(table, []))
+            return [assignment.replace(f"{table}[*]", f"{table}[{i}]", 1) for i in range(n)]
+    return [assignment]
+
+
 def _overridden(scene_path: Path, sets) -> dict:
+    """The scene file's input with the overrides applied (``regions[*]`` for every region)."""
     raw = tomllib.loads(Path(scene_path).read_text())
     for a in sets:
-        apply_override(raw, a)
+        for b in _expand(raw, a):
+            apply_override(raw, b)
     return raw
 
 
@@ -467,7 +481,6 @@ def run_speed_error(study: Study, outdir=None, only=None) -> dict:
     ``study.json`` into ``outdir`` (default ``out_study_<name>``); returns the summary."""
     from ..provenance import git_commit, machine_info, utc_now
     from .dns import central_cell_box
-    from .schema import parse_scene
     outdir = Path(outdir or f"out_study_{study.name}")
     outdir.mkdir(parents=True, exist_ok=True)
     base_raw = _overridden(study.scene_path, study.set)
@@ -700,7 +713,6 @@ def run_ensemble(scene_paths, seeds: int, outdir=None, overrides=(), ranks: int 
     spread, min, max of grip force, γ, φ per scene and load; force ratios to the first scene,
     member by member), ``ensemble.json`` and the band figures. Returns the summary."""
     from ..provenance import git_commit, machine_info, utc_now
-    from .schema import parse_scene
     if seeds < 1:
         raise InputError(f"seeds: expected an integer >= 1, got {seeds}")
     paths = [_scene_file(p, None) for p in scene_paths]

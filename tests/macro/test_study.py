@@ -199,3 +199,12 @@ def test_ensemble_of_runs_bands_and_ratios(tmp_path):
     for f in res["figures"]:
         assert (tmp_path / "ens" / f).stat().st_size > 1000 if not f.startswith("/") else \
             __import__("pathlib").Path(f).stat().st_size > 1000
+
+
+def test_wildcard_overrides_fit_every_region():
+    from fe2_dolfinx.scenes.study import _overridden, _scene_file
+    mixed = _overridden(_scene_file("case3_mixed", None), ["regions[*].params.K=0.5",
+                                                           "mesh.divisions=[3,3]"])
+    assert [r["params"]["K"] for r in mixed["regions"]] == [0.5, 0.5]
+    normal = _overridden(_scene_file("case3_normal", None), ["regions[*].params.K=0.5"])
+    assert [r["params"]["K"] for r in normal["regions"]] == [0.5]
