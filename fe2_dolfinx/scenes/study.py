@@ -166,7 +166,9 @@ def default_variants(scene_raw: dict, quick: bool = False) -> list:
     out.append(Variant("Q off", "Q", ["physics.use_Q=false"]))
     out.append(Variant("H off", "H", ["physics.higher_order=false"]))
     if regs:
-        out.append(Variant("affine", "affine", [f"regions[{i}].model=affine" for i in regs]))
+        # the affine model has no Q and is driven by F alone: it runs without them (warned)
+        out.append(Variant("affine", "affine", [f"regions[{i}].{k}" for i in regs for k in
+                                                ("model=affine", "on_unsupported=warn")]))
     out.append(Variant("load step x2", "load increment",
                        [f"load.initial_step={min(2 * step0, 1.0):g}",
                         f"load.max_step={min(2 * stepmax, 1.0):g}"]))
