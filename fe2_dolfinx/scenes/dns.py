@@ -381,9 +381,9 @@ def plot_deformed_sample(outdir, out=None):
     states = sorted(outdir.glob("state_*.npz"))
     if not states:
         return None
-    z = np.load(states[-1])
+    z = np.load(states[-1], allow_pickle=False)
     x = z["x"]
-    raw = np.load(outdir / "network.npz")
+    raw = np.load(outdir / "network.npz", allow_pickle=False)
     X, seg = raw["nodes"], raw["segments"]
     a, b = rec["sample"]["size"]
     fig, ax = plt.subplots(figsize=(6.0, float(np.clip(6.0 * b / max(a * 1.6, 1e-9), 3, 10))))
