@@ -20,7 +20,12 @@ from ..errors import SceneError
 log = logging.getLogger(__name__)
 
 __all__ = ["Scene", "load_scene", "parse_scene", "apply_override", "SCHEMA", "MESH_DIR",
-           "PETSC_OPTIONS", "petsc_option_checker", "LIMITS"]
+           "PETSC_OPTIONS", "petsc_option_checker", "LIMITS", "ENSEMBLE_SEP", "draw_seeds",
+           "base_region_name"]
+
+#: separator of a region's name and its draw in the sub-region names of a micromesh ensemble
+#: (``tissue#0``, ``tissue#1``, ...; see :func:`draw_seeds`); not allowed in region names
+ENSEMBLE_SEP = "#"
 
 #: the packaged meshes: package data (fe2_dolfinx/meshes), found by any install
 MESH_DIR = Path(__file__).resolve().parents[1] / "meshes"
@@ -320,6 +325,7 @@ SCHEMA = {
 }
 
 REGION_KEYS = {"name": (_str, _REQ), "model": (_str, _REQ), "params": (_table, {}),
+               "ensemble": (lambda w, v: _int(w, v, 1), 1),
                "select": (_choice("all", "rest"), None),
                "box": (lambda w, v: _pair(w, v, lambda w2, x: _pair(w2, x, _coord)), None),
                "physical": (_str, None),
@@ -365,7 +371,9 @@ class Scene:
             ``output`` with defaults filled in.
         regions: validated ``[[regions]]`` entries.
         bcs: validated ``[[bcs]]`` entries; ``displacement`` as [ux|None, uy|None].
-        models: the micro models, one per region (when created).
+        models: the micro models, one per region (when created): draw 0 of the region.
+        draws: per region, the list of its ``ensemble`` micro models (independent draws of
+            the region's micromesh law, :func:`draw_seeds`; ``draws[i][0] is models[i]``).
         allow_geo: run a gmsh ``.geo`` script named by ``mesh.file`` that is not one of the
             packaged meshes (``fe2 run --allow-geo``); a script can run any command
             (``docs/security.md``).
@@ -377,6 +385,7 @@ class Scene:
     regions: list
     bcs: list
     models: list = field(default_factory=list)
+    draws: list = field(default_factory=list)
     allow_geo: bool = False
 
     @property
@@ -489,6 +498,11 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
             raise SceneError(f"{where}.select: only one region may take the \"rest\"")
         if reg["name"] in names:
             raise SceneError(f"{where}.name: duplicate region name {reg['name']!r}")
+        if ENSEMBLE_SEP in reg["name"]:
+            raise SceneError(f"{where}.name: {reg['name']!r} contains {ENSEMBLE_SEP!r}, which "
+                             f"names the draws of a micromesh ensemble; choose another name")
+        if reg["ensemble"] > 1:
+            _check_ensemble(where, reg)
         names.add(reg["name"])
         regions.append(reg)
 
@@ -521,16 +535,56 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
 
     scene = Scene(raw=raw, path=path, tables=tables, regions=regions, bcs=bcs)
     if create_models:
-        scene.models = [_create(scene, i, r, allow_import_paths) for i, r in enumerate(regions)]
+        scene.draws = [[_create(scene, i, r, allow_import_paths, seed) for seed in draw_seeds(r)]
+                       for i, r in enumerate(regions)]
+        scene.models = [d[0] for d in scene.draws]
     return scene
 
 
-def _create(scene: Scene, i: int, reg: dict, allow_import_paths: bool = False):
+def _check_ensemble(where: str, reg: dict) -> None:
+    """An ensemble redraws a generated micromesh: the model must grow one from a seed."""
+    gen = reg["params"].get("generate")
+    if reg["model"] not in ("network", "affine") or not isinstance(gen, dict):
+        raise SceneError(f"{where}.ensemble: {reg['ensemble']} draws need a generated "
+                         f"micromesh (model \"network\" or \"affine\" with params.generate), "
+                         f"got model {reg['model']!r} with params keys "
+                         f"{sorted(reg['params'])}")
+    seed = gen.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SceneError(f"{where}.params.generate.seed: expected an integer >= 0 (the "
+                         f"ensemble's draws are derived from it), got {seed!r}")
+
+
+def draw_seeds(reg: dict) -> list:
+    """Generator seeds of a validated region's ``ensemble`` draws, or ``[None]`` (one model
+    from the params as given) without an ensemble.
+
+    Draw 0 keeps the region's own ``generate.seed`` (so ``ensemble = 1`` and the first draw of
+    any ensemble are the scene's micromesh); draw k ≥ 1 gets
+    ``derived_seed(seed, "draw", k)`` (:func:`~fe2_dolfinx.micro.generate.derived_seed`).
+    """
+    n = reg.get("ensemble", 1)
+    if n <= 1:
+        return [None]
+    seed = int(reg["params"]["generate"].get("seed", 0))
+    from ..micro.generate import derived_seed
+    return [seed] + [derived_seed(seed, "draw", k) for k in range(1, n)]
+
+
+def base_region_name(name: str) -> str:
+    """The scene region a (sub-)region name belongs to: ``"tissue#3"`` -> ``"tissue"``."""
+    return name.split(ENSEMBLE_SEP, 1)[0]
+
+
+def _create(scene: Scene, i: int, reg: dict, allow_import_paths: bool = False, seed=None):
     from ..errors import InputError
     from ..micro.registry import create_model
+    params = dict(reg["params"])
+    if seed is not None:            # a draw of the region's ensemble
+        params["generate"] = dict(params["generate"], seed=int(seed))
     try:
         model = create_model(reg["model"], base_dir=scene.base_dir,
-                             allow_import_paths=allow_import_paths, **reg["params"])
+                             allow_import_paths=allow_import_paths, **params)
     except InputError as exc:
         raise SceneError(f"scene.regions[{i}].params: {exc}") from exc
     except (TypeError, ValueError) as exc:
