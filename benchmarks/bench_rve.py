@@ -85,9 +85,9 @@ class Stopwatch:
             finally:
                 watch.t["assembly"] += time.process_time() - c0
 
-        def factorize(vals):
+        def factorize(*a, **k):
             c0 = time.process_time()
-            lu = fz(vals)
+            lu = fz(*a, **k)
             watch.t["factorisation"] += time.process_time() - c0
             solve = lu.solve
 

@@ -169,14 +169,33 @@ def run_case(case: dict, backend: str, replay_dir: str | None) -> dict:
     return row
 
 
+class _CaseTimeout(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _CaseTimeout
+
+
 def _run(args_tuple):
-    case, backend, replay_dir = args_tuple
+    case, backend, replay_dir, limit = args_tuple
+    import signal
+    signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(int(limit))
+    c0 = time.process_time()
     try:
         return run_case(case, backend, replay_dir)
+    except _CaseTimeout:            # past the time limit: a failed case, said so
+        return dict(name=case["name"], group=case["group"], rotation=case["params"]["rotation"],
+                    converged=False, completed=False, failure=f"time limit ({limit:g} s wall)",
+                    failed_at=None, iterations=0, cpu_s=time.process_time() - c0,
+                    wall_s=float(limit), residual=None)
     except Exception as exc:        # a crash is a failed case, reported with its message
         return dict(name=case["name"], group=case["group"], rotation=case["params"]["rotation"],
                     converged=False, completed=False, error=f"{type(exc).__name__}: {exc}",
                     iterations=0, cpu_s=0.0, wall_s=0.0, residual=None)
+    finally:
+        signal.alarm(0)
 
 
 def _fmt_row(r: dict) -> str:
@@ -198,6 +217,8 @@ def main(argv=None) -> int:
     ap.add_argument("--replays", default=None, metavar="DIR",
                     help="folder for the replay files of failed cases (default: beside the JSON)")
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--case-limit", type=float, default=1800.0, metavar="S",
+                    help="wall seconds a case may take before it counts as failed (default 1800)")
     args = ap.parse_args(argv)
     cases = all_cases()
     if args.quick:
@@ -215,7 +236,7 @@ def main(argv=None) -> int:
     print(f"{len(cases)} cases, {args.workers} worker(s)")
     print(f"{'case':<46} {'model':>6} {'conv':>4} {'its':>7} {'CPU s':>8} {'residual':>8}  failure")
     t0, rows = time.perf_counter(), []
-    jobs = [(c, args.backend, replay_dir) for c in cases]
+    jobs = [(c, args.backend, replay_dir, args.case_limit) for c in cases]
     if args.workers > 1:
         with mp.get_context("fork").Pool(args.workers) as pool:
             for r in pool.imap_unordered(_run, jobs):

@@ -122,6 +122,7 @@ class Symbolic:
         indptr = np.asarray(indptr, np.int64)
         indices = np.asarray(indices, np.int64)
         data_map = np.asarray(data_map, np.int64)
+        self.n_data = int(data_map.max(initial=-1)) + 1       # the block's data length
         rows = np.repeat(np.arange(n), np.diff(indptr))
         # position of (r, c) in the permuted CSR
         key = rows * n + indices
@@ -182,11 +183,11 @@ def _pivot_update(symmetric, zc, wc, dinv, lx, ux, dk):
 
 
 @njit(cache=True)
-def _numeric(vals, rows, shift, off, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li,
-             sched_ptr, sched_col, sched_slot, symmetric, Lx, Ux, D, Dinv, singular):
-    """Numeric LDLᵀ / LDU of the points ``rows`` of vals (·, ·) point-major data (entries at
-    ``off + pos_*``), with ``shift`` (npts,) added to the diagonal; Lx, Ux (nnz_L, npts),
-    D, Dinv (n, npts), singular (npts,) outputs."""
+def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sched_col,
+             sched_slot, symmetric, Lx, Ux, D, Dinv, singular):
+    """Numeric LDLᵀ / LDU of every point: T (nnz, npts) the matrices' data entry-major (a
+    point's entries in one column: the reads of row k are contiguous over the points); Lx, Ux
+    (nnz_L, npts), D, Dinv (n, npts), singular (npts,) outputs."""
     n = D.shape[0]
     npts = D.shape[1]
     z = np.zeros((n, npts))
@@ -196,16 +197,16 @@ def _numeric(vals, rows, shift, off, up_ptr, up_idx, pos_up, pos_lo, pos_diag, L
     for k in range(n):
         for e in range(up_ptr[k], up_ptr[k + 1]):
             i = up_idx[e]
-            a = off + pos_up[e]
+            a = pos_up[e]
             for p in range(npts):
-                z[i, p] = vals[rows[p], a]
+                z[i, p] = T[a, p]
             if not symmetric:
-                b = off + pos_lo[e]
+                b = pos_lo[e]
                 for p in range(npts):
-                    w[i, p] = vals[rows[p], b]
-        dk = off + pos_diag[k]
+                    w[i, p] = T[b, p]
+        dk = pos_diag[k]
         for p in range(npts):
-            D[k, p] = vals[rows[p], dk] + shift[p]
+            D[k, p] = T[dk, p]
         for s in range(sched_ptr[k], sched_ptr[k + 1]):
             c = sched_col[s]
             slot = sched_slot[s]
@@ -324,15 +325,19 @@ class BatchedLDL:
         self.D = np.empty((sym.n, npts))
         self.Dinv = np.empty((sym.n, npts))
         self.singular = np.zeros(npts, np.bool_)
-        self.scale = (np.max(np.abs(vals[rows][:, offset + sym.pos_diag] + shift[:, None]),
-                             axis=1, initial=0.0) if npts and sym.n else np.zeros(npts))
         if npts and sym.n:
-            if not vals.flags.c_contiguous:
-                vals = np.ascontiguousarray(vals)
-            _numeric(vals, rows, shift, int(offset), sym.up_ptr, sym.up_idx, sym.pos_up,
-                     sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li, sym.sched_ptr, sym.sched_col,
-                     sym.sched_slot, self.symmetric, self.Lx, self.Ux, self.D, self.Dinv,
-                     self.singular)
+            nnz = sym.n_data
+            # the points' data entry-major (one copy, 0.08 ms per 500-fibril point: reading the
+            # point-major rows in place costs 1 ms per point in cache misses, measured)
+            T = np.ascontiguousarray(vals[rows, offset:offset + nnz].T)
+            if np.any(shift):
+                T[sym.pos_diag] += shift[None, :]
+            self.scale = np.max(np.abs(T[sym.pos_diag]), axis=0, initial=0.0)
+            _numeric(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp,
+                     sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot, self.symmetric,
+                     self.Lx, self.Ux, self.D, self.Dinv, self.singular)
+        else:
+            self.scale = np.zeros(npts)
 
     def solve(self, rhs: np.ndarray, lanes=None) -> np.ndarray:
         """Solve A x = rhs for the points ``lanes`` (default all): rhs (k, n) or (k, n, m)."""
