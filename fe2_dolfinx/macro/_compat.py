@@ -71,6 +71,26 @@ def cell_dofs(V) -> np.ndarray:
     return V.dofmap.list.array
 
 
+def max_cells_per_dof(V, comm) -> int:
+    """The largest number of cells that share one owned dof of ``V`` (over all ranks; ghost
+    cells count, so a dof on a partition border sees all its cells). Collective.
+
+    0.9: ``V.dofmap.list`` is a 2-D array and ``index_map.size_local`` is unchanged.
+    """
+    from mpi4py import MPI
+    dofs = V.dofmap.list.array
+    n_own = V.dofmap.index_map.size_local
+    counts = np.bincount(dofs, minlength=n_own)[:n_own]
+    return int(comm.allreduce(int(counts.max(initial=0)), op=MPI.MAX))
+
+
+def residual_support_factor(V, nq: int, comm) -> float:
+    """n_v · m of the residual bound (docs/theory.md §10): dofs per cell of ``V`` (block) times
+    the most Gauss points in one dof's support (``nq`` per cell). Collective."""
+    n_v = V.dofmap.dof_layout.num_dofs
+    return float(n_v * nq * max_cells_per_dof(V, comm))
+
+
 def form(expr, jit_params: dict | None = None):
     """Compile a UFL form. Collective (rank 0 compiles, the others wait).
 

@@ -12,7 +12,7 @@ import numpy as np
 from dolfinx import fem, mesh as dmesh
 
 from . import _compat
-from .coupling import Coupler, Region, Timings
+from .coupling import Coupler, Region, Timings, WorkOptions
 from .problem import Grip, MacroProblem
 from .quadrature import QuadratureRule
 from .solver import LoadPath, MacroSolver
@@ -92,7 +92,7 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
               use_H: bool = False, quadrature_degree: int = 2, snes_options: dict | None = None,
               load_path: LoadPath = LoadPath(), prefix: str = "fe2_",
               warm_start: str = "latest", jit_params: dict | None = None,
-              q_tangent: bool = True) -> FE2Setup:
+              q_tangent: bool = True, work: WorkOptions | None = None) -> FE2Setup:
     """Wire an FE² run. Collective (every rank calls it with the same arguments apart from
     rank-local cell lists).
 
@@ -108,6 +108,7 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
         prefix: PETSc options prefix.
         warm_start: micro warm start policy (see :mod:`~fe2_dolfinx.macro.coupling`).
         q_tangent: include Q's tangent in the Jacobian (False: convergence studies only).
+        work: micro work options (reuse, sharing, balancing; :class:`~.coupling.WorkOptions`).
     """
     _compat.quiet_jit_logging()
     _compat.fix_coordinate_element(msh)
@@ -125,7 +126,7 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
         claimed[cells] = True
         regs.append(Region(name, model, points_of_cells(rule, cells)))
     coupler = Coupler(u, rule, regs, msh.comm, use_Q=use_Q, use_H=use_H,
-                      warm_start=warm_start, timings=timings)
+                      warm_start=warm_start, timings=timings, work=work)
     problem = MacroProblem(V, u, coupler, grips, jit_params, q_tangent)
     solver = MacroSolver(problem, load_path, snes_options, prefix)
     return FE2Setup(msh, V, u, rule, coupler, problem, solver)

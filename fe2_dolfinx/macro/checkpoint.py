@@ -10,6 +10,9 @@ stopped:
   both) with the coordinates of their dofs;
 * every region's committed micro state (the generic :class:`~fe2_dolfinx.micro.protocol.
   ArrayState` arrays: node positions, drive, sensitivities) with the Gauss point coordinates;
+* every region's committed micro solve records (:mod:`~fe2_dolfinx.macro.reuse`: kinematics,
+  response and tangent of each point's last solve, curvature estimates, recorded costs), so
+  reuse and balancing go on as they would have;
 * the load parameter, the next increment, the cut-back count and the step records written so
   far (``run.json``'s ``steps``), and the scene input, to refuse resuming a different scene.
 
@@ -118,6 +121,8 @@ class Checkpointer:
             names = comm.bcast(names, root=0)
             for name in names:
                 arrays[f"r{k}.s.{name}"] = _gather(comm, r.committed.arrays[name])
+            for name, a in sorted(S.coupler.memory_arrays(k).items()):   # reuse records
+                arrays[f"r{k}.m.{name}"] = _gather(comm, a)
         with together(comm, f"writing the checkpoint {str(self.path)!r}"):
             if comm.rank == 0:
                 arrays = {k: _join(v) for k, v in arrays.items()}
@@ -244,6 +249,13 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
             st = ArrayState(len(r.points), arr)
             r.committed = st
             r.start = st
+            pre = f"r{k}.m."
+            mem = {key[len(pre):]: z[key][jr] for key in z.files if key.startswith(pre)}
+            if mem:               # checkpoints written before the records existed hold none
+                try:
+                    S.coupler.load_memory(k, mem)
+                except ValueError as exc:
+                    raise InputError(f"resume: region {r.name!r}: {exc}") from None
     S.coupler.invalidate()
     S.solver.restore(lam=meta["lam"], u_older=u_older, lam_older=meta["lam_older"],
                      dlam=meta["dlam"], total_cutbacks=meta["total_cutbacks"],
@@ -274,6 +286,7 @@ def _scene_difference(saved: dict, now: dict) -> str:
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
+        d.get("input", {}).pop("work", None)    # how the micro work is spent, not the physics
         for name in ("target", "stops"):    # where the path ends or lands, not how it steps
             d.get("input", {}).get("load", {}).pop(name, None)
         for r in d.get("input", {}).get("regions", []) or []:

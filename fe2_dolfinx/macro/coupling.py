@@ -14,6 +14,12 @@ Life cycle of the micro state (per region):
   re-evaluates from the memo's trial state with ``want.tangent=True`` (a network RVE then
   converges in 0-1 iterations and factorises again).
 
+Work (:class:`WorkOptions`, scene table ``[work]``, ``docs/theory.md`` §10): a point whose
+kinematics moved little since its last solve may take that solve linearised (``reuse``, under
+an error bound tied to the Newton tolerance; :mod:`.reuse`); points with the same kinematics and
+start state are solved once (``share``); the solves are balanced across ranks by recorded cost,
+the states travelling with them (``balance``; :mod:`.workplan`).
+
 Only owned Gauss points are evaluated (never ghosts); ghost entries of the fields are filled by
 ``scatter_forward``. Failures are reported by the return value (local ``ok``), never raised, so
 the PETSc callbacks can poison the residual with NaN on that rank.
@@ -30,15 +36,18 @@ import numpy as np
 import ufl
 
 from .._platform import release_free_memory
-from ..micro.protocol import Kinematics, MicroModel, MicroResponse, Want
+from ..micro.protocol import ArrayState, Kinematics, MicroModel, MicroResponse, Want
 from . import _compat
 from .collective import together
 from .forms import make_fields
 from .quadrature import QuadratureRule
+from .reuse import SIZES, PointMemory, scaled_kinematics, scaled_tangents
+from .workplan import (BALANCE_CHOICES, Job, WorkPlan, local_results, put_rows,
+                       state_digests)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Region", "Timings", "MicroStats", "Coupler", "TIMING_KEYS"]
+__all__ = ["Region", "Timings", "MicroStats", "WorkOptions", "Coupler", "TIMING_KEYS"]
 
 TIMING_KEYS = ("micro", "assembly", "solve", "communication", "other")
 
@@ -71,11 +80,18 @@ class MicroStats:
     """Counters of micro work (local to a rank), reset per load step by the driver."""
 
     evaluations: int = 0            # sweeps over all regions (same count on every rank)
-    point_evaluations: int = 0
+    point_evaluations: int = 0      # points solved by the models on this rank
     iterations: int = 0
     max_iterations: int = 0
     failures: int = 0
     unstable: int = 0               # committed points whose equilibrium is not stable (set at commit)
+    reused: int = 0                 # owned points given their own last solve, linearised
+    shared: int = 0                 # owned points given another point's solve
+    moved: int = 0                  # points this rank owns that another rank solved
+    max_error: float = 0.0          # largest estimated relative stress error of a reused point
+    bound: float = 0.0              # residual bound B of the last evaluation (global)
+    busy: float = 0.0               # seconds inside the micro models on this rank
+    verified: int = 0               # points re-solved at a converged iterate (reuse check)
 
     def add(self, resp: MicroResponse) -> None:
         """Count one response's points, iterations and failures (sweeps counted separately)."""
@@ -84,6 +100,43 @@ class MicroStats:
         self.iterations += int(it.sum())
         self.max_iterations = max(self.max_iterations, int(it.max(initial=0)))
         self.failures += int(resp.n - np.count_nonzero(resp.converged))
+
+
+@dataclass(frozen=True)
+class WorkOptions:
+    """How the coupler spends micro work (scene table ``[work]``; ``docs/theory.md`` §10).
+
+    Attributes:
+        reuse: a point whose kinematics moved little since its last solve takes that solve's
+            response plus its tangent times the move, where the estimated error keeps the
+            residual bound ``B`` within ``reuse_factor`` times the Newton tolerance; a step is
+            accepted only when ``|R̃| + B`` passes the tolerance (else the linearised points
+            are solved again at that iterate). Off by default: it changes the answer (within
+            the tolerance), so a run asks for it. Needs ``warm_start = "latest"``.
+        reuse_factor: η in (0, 1), the share of the Newton tolerance the approximation may take
+            (0.1: the converged residual stays within 1.1 times the tolerance even before the
+            acceptance test adds B, and Newton's iterates above the tolerance are unchanged).
+        share: points with the same kinematics and start state are solved once. Exact
+            (bitwise equal F, H and start state) unless ``reuse`` is on, which admits points
+            within the same error budget. On by default: exact sharing cannot change an answer.
+        balance: ``"cost"`` (default): solves are balanced across ranks by each point's
+            recorded cost (micro iterations of its last solves), states travel with them;
+            ``"off"``: every rank solves its own points. Either gives the same answer (the
+            models are batch-independent); ``"cost"`` only moves work.
+    """
+
+    reuse: bool = False
+    reuse_factor: float = 0.1
+    share: bool = True
+    balance: str = "cost"
+
+    def __post_init__(self):
+        if not (isinstance(self.reuse_factor, (int, float)) and 0 < self.reuse_factor < 1):
+            raise ValueError(f"WorkOptions.reuse_factor: expected a number in (0, 1), got "
+                             f"{self.reuse_factor!r}")
+        if self.balance not in BALANCE_CHOICES:
+            raise ValueError(f"WorkOptions.balance: expected one of {list(BALANCE_CHOICES)}, "
+                             f"got {self.balance!r}")
 
 
 @dataclass
@@ -110,6 +163,9 @@ class _Memo:
     responses: list
     tangent: bool
     ok: bool
+    approx: list = field(default_factory=list)   # per region: rows linearised (reused / shared)
+    bound: float = 0.0                            # residual bound B (global)
+    approximated: bool = False                    # any rank holds linearised rows
 
 
 def _merge(start, resp: MicroResponse):
@@ -117,10 +173,18 @@ def _merge(start, resp: MicroResponse):
     conv = np.asarray(resp.converged, dtype=bool)
     if conv.all():
         return resp.state
+    if isinstance(start, ArrayState) and isinstance(resp.state, ArrayState):
+        idx = np.flatnonzero(conv)
+        return put_rows(start, idx, resp.state.take(idx))
     if hasattr(start, "replaced") and hasattr(resp.state, "take"):
         idx = np.flatnonzero(conv)
         return start.replaced(idx, resp.state.take(idx))
     return start
+
+
+def _shape(name: str, n: int) -> tuple:
+    return {"P": (n, 2, 2), "dPdF": (n, 2, 2, 2, 2), "Q": (n, 2), "dQdF": (n, 2, 2, 2),
+            "dPdH": (n, 2, 2, 2, 2, 2), "dQdH": (n, 2, 2, 2, 2)}[name]
 
 
 class Coupler:
@@ -140,15 +204,21 @@ class Coupler:
             refinement), while a separate Jacobian call at the same iterate would factorise
             every point again (about a third of the micro time before). Costs the tangents of
             the last residual of a step and of rejected line-search trials.
+        work: reuse, sharing and balancing (:class:`WorkOptions`).
 
     Collective: construction (creates Functions and Expressions).
     """
 
     def __init__(self, u, rule: QuadratureRule, regions: list[Region], comm, *, use_Q: bool,
                  use_H: bool, warm_start: str = "latest", timings: Timings | None = None,
-                 eager_tangent: bool = True):
+                 eager_tangent: bool = True, work: WorkOptions | None = None):
         if warm_start not in ("latest", "committed"):
             raise ValueError(f"warm_start: expected 'latest' or 'committed', got {warm_start!r}")
+        self.work = work or WorkOptions()
+        if self.work.reuse and warm_start != "latest":
+            raise ValueError("WorkOptions.reuse: needs warm_start = 'latest' (a reused point "
+                             "keeps its last solve's trial state as its warm start), got "
+                             f"{warm_start!r}")
         self.u, self.rule, self.comm = u, rule, comm
         self.regions = regions
         self.use_Q, self.use_H, self.warm_start = bool(use_Q), bool(use_H), warm_start
@@ -170,6 +240,55 @@ class Coupler:
             r.committed = r.model.initial_state(len(r.points))
             r.start = r.committed
         self._memo: _Memo | None = None
+        self.ell = self._length()
+        keys = ["P", "dPdF"] + (["Q", "dQdF"] if self.use_Q else [])
+        keys += (["dPdH"] + (["dQdH"] if self.use_Q else [])) if self.use_H else []
+        self.memory = [PointMemory(len(r.points), keys, self.ell, track=self.work.reuse)
+                       for r in regions]
+        self._budget, self._c_max = 0.0, 0.0
+        self._weight = np.zeros((rule.n_own, 2))
+        self._C, self._N = 1.0, comm.allreduce(rule.n_own)
+        if self.work.reuse:
+            w = rule.areas()
+            self._weight = np.stack([w * rule.gradient_bound(), w], axis=1)
+            self._C = 2.0 * _compat.residual_support_factor(u.function_space, rule.nq, comm)
+        arrays_ok = all(isinstance(r.committed, ArrayState) for r in regions)
+        self.plan = None
+        if arrays_ok and (self.work.share or (self.work.balance != "off" and comm.size > 1)):
+            self.plan = WorkPlan(comm, rule.coordinates(), regions, share=self.work.share,
+                                 balance=self.work.balance, ell=self.ell)
+        elif not arrays_ok and comm.rank == 0 and (self.work.share or self.work.balance != "off"):
+            log.info("micro states are not ArrayState: every rank solves its own points, "
+                     "nothing shared")
+
+    def _length(self) -> float:
+        """ℓ of the scaled kinematics: the side of a square of the mean cell area, from the
+        bounding box and the global cell count (the same on any rank count). Collective."""
+        from mpi4py import MPI
+        x = self.rule.msh.geometry.x[:, :2]
+        lo = x.min(axis=0) if len(x) else np.full(2, np.inf)
+        hi = x.max(axis=0) if len(x) else np.full(2, -np.inf)
+        glo, ghi = np.empty(2), np.empty(2)
+        self.comm.Allreduce(np.ascontiguousarray(lo), glo, op=MPI.MIN)
+        self.comm.Allreduce(np.ascontiguousarray(hi), ghi, op=MPI.MAX)
+        ncells = self.comm.allreduce(self.rule.n_own_cells)
+        return float(np.sqrt(np.prod(ghi - glo) / max(ncells, 1)))
+
+    # ------------------------------------------------------------------ tolerance
+    def set_tolerance(self, tol: float) -> None:
+        """The Newton tolerance (absolute, on |R|) the approximations must respect: the residual
+        bound of the linearised points is kept within ``reuse_factor`` times ``tol``. Local
+        (every rank is given the same value)."""
+        if not self.work.reuse or not np.isfinite(tol) or tol <= 0:
+            self._budget = self._c_max = 0.0
+            return
+        self._budget = self.work.reuse_factor * float(tol)
+        self._c_max = self._budget / np.sqrt(self._C * max(self._N, 1))
+
+    @property
+    def bound(self) -> float:
+        """The residual bound B of the last evaluation (0: every point exact). Global."""
+        return 0.0 if self._memo is None else self._memo.bound
 
     # ------------------------------------------------------------------ kinematics
     def kinematics(self) -> tuple[np.ndarray, np.ndarray | None]:
@@ -184,11 +303,13 @@ class Coupler:
         return F, H
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self, tangent: bool) -> bool:
+    def evaluate(self, tangent: bool, exact: bool = False) -> bool:
         """Make the fields current for the present ``u``.
 
         Args:
             tangent: also fill the tangent fields.
+            exact: solve every point that the last evaluation at this iterate linearised
+                (reused or shared within the error budget), and linearise none now.
 
         Returns:
             Local success: False if any owned point failed (the caller poisons the residual).
@@ -198,7 +319,8 @@ class Coupler:
             been told), :class:`~fe2_dolfinx.errors.RankError` where it was raised on another.
 
         Collective: whether the memo holds (every rank re-evaluates or none), whether a model
-        raised (:func:`.collective.together`), the field ``scatter_forward`` calls.
+        raised (:func:`.collective.together`), the work plan's exchanges, the field
+        ``scatter_forward`` calls.
         """
         with self.timings("other"):
             F, H = self.kinematics()
@@ -206,49 +328,225 @@ class Coupler:
         m = self._memo
         same = (m is not None and np.array_equal(F, m.F)
                 and (H is None or np.array_equal(H, m.H)))
-        hit = same and (m.tangent or not tangent)
+        hit = same and (m.tangent or not tangent) and not (exact and m.approximated)
         if self.comm.allreduce(int(not hit)) == 0:     # all ranks or none skip the collectives
             return m.ok
         want = Want(tangent=tangent, Q=self.use_Q, extras=False)
         self.stats.evaluations += 1
-        with together(self.comm, "micro model evaluation"):
-            responses = self._evaluate_regions(F, H, m if same else None, want, tangent)
+        budget = 0.0 if exact else self._budget
+        c_max = 0.0 if exact else self._c_max
+        with together(self.comm, "micro work plan"), self.timings("other"):
+            theta = scaled_kinematics(F, H, self.ell)
+            jobs = [self._job(k, F, H, theta, m if same else None, exact, budget, c_max)
+                    for k in range(len(self.regions))]
+        self._jobs_now = [j for j, _ in jobs]
+        results = self._solve(self._jobs_now, want, c_max)
+        self._jobs_now = None
+        with together(self.comm, "micro responses"), self.timings("other"):
+            responses, approx, local = self._assemble(jobs, results, theta,
+                                                      m if same else None, want)
+        bound, approximated = 0.0, False
+        if self.work.reuse:
+            with self.timings("communication"):
+                tot = self.comm.allreduce(np.array([local["c2"], local["n_approx"]]))
+                emax = self.comm.allreduce(local["max_rel"], op=_max_op())
+            bound, approximated = float(np.sqrt(self._C * tot[0])), bool(tot[1] > 0)
+            self.stats.max_error = max(self.stats.max_error, float(emax))
+        self.stats.bound = bound
         with self.timings("other"):
             ok = all(bool(np.all(resp.converged)) for resp in responses)
             self._fill(responses, tangent)
         with self.timings("communication"):
             for f in self.fields.values():
                 f.x.scatter_forward()
-        self._memo = _Memo(F, H, responses, tangent, ok)
+        all_tangent = tangent and (not same or m.tangent or not exact)
+        self._memo = _Memo(F, H, responses, all_tangent, ok, approx, bound, approximated)
         with self.timings("other"):
             release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
         return ok
 
-    def _evaluate_regions(self, F, H, memo, want: Want, tangent: bool) -> list[MicroResponse]:
-        """Every region's micro response at (F, H); from the memo's states where given (same
-        iterate, tangent now wanted). Local."""
-        m, same = memo, memo is not None
-        responses = []
-        for r in self.regions:
-            kin = Kinematics(F[r.points], None if H is None else H[r.points])
-            if same:   # upgrade the memo: same iterate, tangent now wanted
-                start = m.responses[len(responses)].state
+    def _job(self, k, F, H, theta, memo, exact, budget, c_max):
+        """Region k's points to solve now (a :class:`~.workplan.Job`), and which rows are kept
+        from the memo or linearised from their own record (``keep``, ``predict``). Local."""
+        r, mem = self.regions[k], self.memory[k]
+        P = r.points
+        n = len(P)
+        keep = np.zeros(n, bool)
+        predict = np.zeros(n, bool)
+        if memo is not None:          # the same iterate again
+            if exact:                 # solve what was linearised, keep the rest
+                solve = memo.approx[k].copy()
+                keep = ~solve
+                start = r.start
+            else:                     # the tangent is wanted now: solve what lacks it; the
+                predict = memo.approx[k].copy()   # reused rows are linearised again (same θ)
+                solve = ~predict
+                start = memo.responses[k].state
+        else:
+            if budget > 0 and n:
+                e, _ = mem.estimate(theta[P])
+                c = self._weight[P, 0] * e[:, 0] + self._weight[P, 1] * e[:, 1]
+                predict = np.isfinite(c) & (c <= c_max)
+            solve = ~predict
+            start = r.start if self.warm_start == "latest" else r.committed
+        contrib, err = np.zeros(n), np.zeros((n, 2))
+        ip = np.flatnonzero(predict)
+        if len(ip):
+            e, _ = mem.estimate(theta[P[ip]], ip)
+            err[ip] = e
+            contrib[ip] = self._weight[P[ip], 0] * e[:, 0] + self._weight[P[ip], 1] * e[:, 1]
+        idx = np.flatnonzero(solve)
+        job = Job(idx=idx, F=F[P[idx]], H=None if H is None else H[P[idx]],
+                  state=start.take(idx) if hasattr(start, "take") else start,
+                  theta=theta[P[idx]], cost=mem.costs(idx), kappa=mem.curvature(idx),
+                  weight=self._weight[P[idx]])
+        return job, dict(keep=keep, predict=predict, contrib=contrib, err=err,
+                         fresh=memo is None)
+
+    def _call(self, k: int, kin: Kinematics, state, want: Want) -> MicroResponse:
+        """One model call for region k (timed and counted). Local."""
+        r = self.regions[k]
+        t0 = time.perf_counter()
+        with self.timings("micro"):
+            resp = r.model.evaluate(kin, state, want)
+        dt = time.perf_counter() - t0
+        self.stats.busy += dt
+        self.stats.add(resp)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("micro %s: %d points, tangent %s, %d failed, iterations max %d "
+                      "sum %d, %.3f s", r.name, kin.n, want.tangent,
+                      kin.n - int(np.count_nonzero(resp.converged)),
+                      int(np.max(resp.iterations, initial=0)), int(np.sum(resp.iterations)), dt)
+        return resp
+
+    def _solve(self, jobs: list, want: Want, c_max: float) -> list:
+        """Every job's points solved (:class:`~.workplan.Result` per region). Collective when a
+        work plan is in use; else each rank calls its regions' models on its own points."""
+        if self.plan is not None:
+            t0, busy0 = time.perf_counter(), self.stats.busy
+            res = self.plan.run(jobs, lambda k, kin, st: self._call(k, kin, st, want), want,
+                                c_max, self._digests)
+            # planning and exchanges (the model calls are timed as "micro")
+            self.timings.t["communication"] += max(
+                time.perf_counter() - t0 - (self.stats.busy - busy0), 0.0)
+            self.stats.moved += self.plan.last["moved_here"]
+            if log.isEnabledFor(logging.DEBUG) and self.comm.rank == 0:
+                log.debug("micro plan: %d shared, %d solves moved, loads %s",
+                          self.plan.last["groups"], self.plan.last["moved"],
+                          [round(x, 1) for x in self.plan.last["loads"]])
+            return res
+        with together(self.comm, "micro model evaluation"):
+            return local_results(jobs, lambda k, kin, st: self._call(k, kin, st, want))
+
+    def _digests(self, k: int, rows) -> np.ndarray:
+        """Digests of the start states of rows of region k's current job (for sharing)."""
+        return state_digests(self._jobs_now[k].state.take(np.asarray(rows, dtype=np.int64)))
+
+    def _keys(self, tangent: bool) -> list:
+        keys = ["P"] + (["Q"] if self.use_Q else [])
+        if tangent:
+            keys += ["dPdF"] + (["dQdF"] if self.use_Q else [])
+            keys += (["dPdH"] + (["dQdH"] if self.use_Q else [])) if self.use_H else []
+        return keys
+
+    def _assemble(self, jobs, results, theta, memo, want):
+        """Full per-region responses from the memo's kept rows, the linearised rows and the
+        solved rows; updates the records, the warm starts and the counters. Local."""
+        keys = self._keys(want.tangent)
+        responses, approx_all = [], []
+        local = {"c2": 0.0, "n_approx": 0, "max_rel": 0.0}
+        for k, ((job, part), res) in enumerate(zip(jobs, results)):
+            r, mem = self.regions[k], self.memory[k]
+            P = r.points
+            n = len(P)
+            keep, predict = part["keep"], part["predict"]
+            contrib, err = part["contrib"], part["err"]
+            approx = predict.copy()
+            flat = {key: np.zeros((n, SIZES[key])) for key in keys}
+            conv = np.ones(n, bool)
+            its = np.zeros(n, np.int64)
+            resid = np.zeros(n)
+            stable = mem.stable.copy()
+            has_stable = False
+            if memo is not None:
+                old = memo.responses[k]
+                for key in keys:
+                    v = getattr(old, key)
+                    if v is not None:
+                        flat[key][keep] = np.reshape(v, (n, SIZES[key]))[keep]
+                conv[keep] = np.asarray(old.converged, bool)[keep]
+                its[keep] = np.asarray(old.iterations)[keep]
+                resid[keep] = np.asarray(old.residual)[keep]
+                if old.stable is not None:
+                    has_stable = True
+                    stable[keep] = np.asarray(old.stable, bool)[keep]
+                base = old.state
             else:
-                start = r.start if self.warm_start == "latest" else r.committed
-            t0 = time.perf_counter()
-            with self.timings("micro"):
-                resp = r.model.evaluate(kin, start, want)
-            self.stats.add(resp)
-            if log.isEnabledFor(logging.DEBUG):
-                log.debug("micro %s: %d points, tangent %s, %d failed, iterations max %d "
-                          "sum %d, %.3f s", r.name, kin.n, tangent,
-                          kin.n - int(np.count_nonzero(resp.converged)),
-                          int(np.max(resp.iterations, initial=0)), int(np.sum(resp.iterations)),
-                          time.perf_counter() - t0)
+                base = r.start if self.warm_start == "latest" else r.committed
+            ip = np.flatnonzero(predict)
+            if len(ip):
+                pred = mem.predict(ip, theta[P[ip]])
+                for key in keys:
+                    if key in pred:
+                        flat[key][ip] = pred[key]
+                if part["fresh"]:
+                    self.stats.reused += len(ip)
+            idx = job.idx
+            state = base
+            if len(idx):
+                vals = dict(res.fields)
+                d = job.theta - res.theta_src
+                lin = res.shared & np.any(d != 0, axis=1)
+                if np.any(lin):        # shared within the budget: the solve's linearisation
+                    il = np.flatnonzero(lin)
+                    AP, AQ = scaled_tangents({key: v[il] for key, v in vals.items()}, len(il),
+                                             self.ell, "Q" in vals)
+                    vals["P"] = vals["P"].copy()
+                    vals["P"][il] += np.einsum("pij,pj->pi", AP, d[il])
+                    if AQ is not None:
+                        vals["Q"] = vals["Q"].copy()
+                        vals["Q"][il] += np.einsum("pij,pj->pi", AQ, d[il])
+                    rows = idx[il]
+                    approx[rows] = True
+                    err[rows] = res.error[il]
+                    contrib[rows] = (self._weight[P[rows], 0] * res.error[il, 0]
+                                     + self._weight[P[rows], 1] * res.error[il, 1])
+                for key in keys:
+                    if key in vals:
+                        flat[key][idx] = vals[key]
+                conv[idx] = res.converged
+                its[idx] = res.iterations
+                resid[idx] = res.residual
+                if res.stable is not None:
+                    has_stable = True
+                    stable[idx] = res.stable
+                ok = np.flatnonzero(res.converged)
+                mem.store(idx[ok], res.theta_src[ok],
+                          {key: v[ok] for key, v in res.fields.items()},
+                          None if res.stable is None else res.stable[ok],
+                          res.cost[ok] - 1.0, tangent=want.tangent)
+                if isinstance(base, ArrayState) and isinstance(res.state, ArrayState):
+                    state = put_rows(base, idx, res.state)
+                else:
+                    state = res.state
+                self.stats.shared += int(np.count_nonzero(res.shared))
+            resp = MicroResponse(P=flat["P"].reshape(n, 2, 2), state=state, converged=conv,
+                                 iterations=its, residual=resid)
+            for key in keys:
+                if key != "P":
+                    setattr(resp, key, flat[key].reshape(_shape(key, n)))
+            resp.stable = stable if has_stable else None
+            if np.any(approx):
+                local["c2"] += float(np.sum(contrib[approx] ** 2))
+                local["n_approx"] += int(np.count_nonzero(approx))
+                Pn = np.linalg.norm(flat["P"][approx], axis=1)
+                rel = err[approx, 0] / np.maximum(Pn, np.finfo(float).tiny)
+                local["max_rel"] = max(local["max_rel"], float(np.max(rel, initial=0.0)))
             if self.warm_start == "latest":
                 r.start = _merge(r.start, resp)
             responses.append(resp)
-        return responses
+            approx_all.append(approx)
+        return responses, approx_all, local
 
     def _fill(self, responses: list, tangent: bool) -> None:
         n = self.rule.n_own
@@ -286,18 +584,29 @@ class Coupler:
         """Make the memo's trial states the committed states (after SNES converged at ``u``)."""
         self.evaluate(tangent=False)       # memo hit when u is the last evaluated iterate
         unstable = 0
-        for r, resp in zip(self.regions, self._memo.responses):
+        for r, resp, mem in zip(self.regions, self._memo.responses, self.memory):
             r.committed = resp.state
             r.start = resp.state
+            mem.commit()
             if resp.stable is not None:    # models that judge stability (energy-based)
                 unstable += int(np.count_nonzero(resp.converged & ~np.asarray(resp.stable, bool)))
         self.stats.unstable = unstable
 
     def rollback(self) -> None:
-        """Discard trial states and the memo; warm starts return to the committed states."""
-        for r in self.regions:
+        """Discard trial states and the memo; warm starts and the solve records return to the
+        committed ones."""
+        for r, mem in zip(self.regions, self.memory):
             r.start = r.committed
+            mem.rollback()
         self._memo = None
+
+    def memory_arrays(self, k: int) -> dict:
+        """Region k's committed solve records (point-major arrays, for checkpoints)."""
+        return self.memory[k].arrays()
+
+    def load_memory(self, k: int, arrays: dict) -> None:
+        """Restore region k's committed solve records (rows matched to this rank's points)."""
+        self.memory[k].load(arrays)
 
     def invalidate(self) -> None:
         """Forget the memo (e.g. after the boundary values changed u outside SNES)."""
@@ -339,3 +648,8 @@ class Coupler:
             J = np.linalg.det(m.F)
             out["cauchy"] = np.einsum("piJ,pkJ->pik", out["P"], m.F) / J[:, None, None]
         return out
+
+
+def _max_op():
+    from mpi4py import MPI
+    return MPI.MAX

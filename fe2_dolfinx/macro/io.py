@@ -3,7 +3,8 @@
 * ``fields.xdmf`` (+ ``.h5``): displacement ``u`` (P1) and DG0 cell averages (area-weighted
   over the Gauss points, i.e. the L2 projection onto DG0) of ``P``, ``cauchy``, ``Q`` and, when
   the models provide extras, each extras array (e.g. ``Omega``, ``gamma``, ``gamma_xx``).
-* ``forces.csv``: one row per accepted step (rank 0 writes, flushed each step).
+* ``forces.csv``: one row per accepted step (rank 0 writes, flushed each step), with the
+  step's micro points solved, reused and shared.
 * ``run.json``: scene, versions, git commit, per-step records (SNES and micro iterations,
   failures, cut-backs, per-rank timings), rewritten after every step (rank 0).
 
@@ -139,7 +140,7 @@ class RunWriter:
         for g in self._grips:
             head += [f"{g}_ux", f"{g}_uy", f"{g}_Rx", f"{g}_Ry"]
         head += ["snes_iterations", "micro_iterations", "micro_failures", "micro_unstable",
-                 "cutbacks", "q_ratio"]
+                 "cutbacks", "q_ratio", "points_solved", "points_reused", "points_shared"]
         self._csv_writer.writerow(head)
         for d in previous_steps:
             self._csv_writer.writerow(self._csv_row(d))
@@ -169,7 +170,9 @@ class RunWriter:
             row += list(d["reactions"][g])
         qr = d.get("q_ratio")
         row += [d["snes_iterations"], d["micro_iterations"], d["micro_failures"],
-                d.get("micro_unstable", ""), d["cutbacks"], "" if qr is None else qr]
+                d.get("micro_unstable", ""), d["cutbacks"], "" if qr is None else qr,
+                d.get("micro_point_evaluations", ""), d.get("micro_points_reused", ""),
+                d.get("micro_points_shared", "")]
         return row
 
     def on_failure(self, solver, message: str) -> None:

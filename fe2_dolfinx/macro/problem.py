@@ -110,6 +110,22 @@ class GripProblem:
     def rollback(self) -> None:
         """Discard trial material states."""
 
+    def set_tolerance(self, tol: float) -> None:
+        """The Newton tolerance on |R| of the attempt (approximations are kept within a share
+        of it, ``docs/theory.md`` §10). Local."""
+
+    @property
+    def approximation_bound(self) -> float:
+        """Bound B on |R_true − R| of the last residual from linearised material points (0:
+        the residual is exact). Global."""
+        return 0.0
+
+    def exact_residual(self, snes, x, b) -> int:
+        """Recompute the residual at ``x`` into ``b`` with every linearised material point
+        solved (none here: the residual is exact). Returns the number of points solved.
+        Collective."""
+        return 0
+
     # ------------------------------------------------------------------ load
     def set_bc_values(self, lam: float) -> None:
         """Set the grip values to ``lam`` times their full-load displacement (u untouched)."""
@@ -239,8 +255,10 @@ class MacroProblem(GripProblem):
         self.K_ufl = jacobian_form(du, v, coupler.fields, coupler.rule, q_tangent)
         self._setup(V, u, grips, coupler.comm, coupler.timings, jit_params)
 
+    _exact = False
+
     def update(self, tangent: bool) -> bool:
-        return self.coupler.evaluate(tangent=tangent)
+        return self.coupler.evaluate(tangent=tangent, exact=self._exact)
 
     def invalidate(self) -> None:
         self.coupler.invalidate()
@@ -258,3 +276,24 @@ class MacroProblem(GripProblem):
 
     def rollback(self) -> None:
         self.coupler.rollback()
+
+    def set_tolerance(self, tol: float) -> None:
+        self.coupler.set_tolerance(tol)
+
+    @property
+    def approximation_bound(self) -> float:
+        return self.coupler.bound
+
+    def exact_residual(self, snes, x, b) -> int:
+        """The residual at ``x`` with the points the last evaluation linearised solved again
+        (:meth:`Coupler.evaluate` with ``exact=True``), written into ``b``. Returns the number
+        of points solved (all ranks). Collective."""
+        before = self.coupler.stats.point_evaluations
+        self._exact = True
+        try:
+            self.F(snes, x, b)
+        finally:
+            self._exact = False
+        n = self.coupler.stats.point_evaluations - before
+        self.coupler.stats.verified += n
+        return self.comm.allreduce(n)

@@ -50,6 +50,7 @@ class QuadratureRule:
         self._spaces: dict[int, fem.FunctionSpace] = {}
         self._areas = None
         self._coords = None
+        self._gbound = None
 
     # ------------------------------------------------------------------ spaces and fields
     def space(self, dim: int):
@@ -105,6 +106,17 @@ class QuadratureRule:
             detJ = _compat.eval_expression(e, self.msh, self.owned_cells).reshape(-1, self.nq)
             self._areas = (detJ * self.weights[None, :]).reshape(-1)
         return self._areas
+
+    def gradient_bound(self) -> np.ndarray:
+        """(n_own,) an upper bound of |∇N_a| (1/length) over the cell's Q1 shape functions at
+        each owned point: √2 ‖J⁻¹‖_F, since the reference gradients of the bilinear shape
+        functions on [0, 1]² have norm ≤ √2 and ‖J⁻ᵀ g‖ ≤ ‖J⁻¹‖_F ‖g‖. Collective on first call
+        (JIT)."""
+        if self._gbound is None:
+            e = _compat.expression(ufl.JacobianInverse(self.msh), self.points)
+            K = _compat.eval_expression(e, self.msh, self.owned_cells).reshape(-1, 4)
+            self._gbound = np.sqrt(2.0) * np.linalg.norm(K, axis=1)
+        return self._gbound
 
     def cell_midpoints(self) -> np.ndarray:
         """(n_own_cells, 2) mean of each owned cell's Gauss points (the centre x(1/2, 1/2) for

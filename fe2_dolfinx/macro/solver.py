@@ -124,6 +124,18 @@ class StepRecord:
         grip_displacement: grip name -> [ux, uy] (NaN for free components).
         timings: stage -> list of per-rank seconds spent in this step.
         wall: seconds of wall time of the step (rank 0).
+        micro_unstable: see above.
+        micro_points_reused: owned points given their own last solve, linearised (all ranks,
+            all attempts; ``docs/theory.md`` §10).
+        micro_points_shared: points given another point's solve (same kinematics and start).
+        micro_points_moved: points solved on a rank other than their owner (balancing).
+        micro_points_verified: linearised points solved again at a converged iterate because
+            ``|R| + B`` did not pass the tolerance.
+        reuse_max_error: the largest estimated relative stress error |ΔP|/|P| of a linearised
+            point in the step.
+        reuse_bound: the residual bound B of the accepted iterate (force unit; 0: exact).
+        micro_seconds_max, micro_seconds_mean: seconds inside the micro models per rank in the
+            step, max and mean over ranks (the balance of the micro work).
     """
 
     step: int
@@ -143,6 +155,14 @@ class StepRecord:
     timings: dict
     wall: float
     micro_unstable: int = 0
+    micro_points_reused: int = 0
+    micro_points_shared: int = 0
+    micro_points_moved: int = 0
+    micro_points_verified: int = 0
+    reuse_max_error: float = 0.0
+    reuse_bound: float = 0.0
+    micro_seconds_max: float = 0.0
+    micro_seconds_mean: float = 0.0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -239,6 +259,8 @@ class MacroSolver:
         prob = self.problem
         u = prob.u
         pred = self.path.predictor
+        # until |R0| is known the tolerance is at least atol (approximations stay below it)
+        prob.set_tolerance(self.snes.getTolerances()[1])
         if pred == "extrapolate" and u_older is not None and lam_old > lam_older:
             s = (lam - lam_old) / (lam_old - lam_older)
             u.x.array[:] = u_old + s * (u_old - u_older)
@@ -265,26 +287,50 @@ class MacroSolver:
 
     def _converged(self, snes, it: int, norms) -> int:
         """SNES convergence test: PETSc's default (atol, rtol against |R₀|, stol, NaN) plus the
-        stall rule (see the class). Called by SNES on every rank with the same norms."""
+        stall rule (see the class), applied to ``|R| + B`` where B bounds the error of the
+        linearised micro points (``docs/theory.md`` §10; 0 without reuse). When ``|R|`` passes
+        but ``|R| + B`` does not, those points are solved again at this iterate and the test is
+        applied to the exact residual (written into SNES's residual vector, so a further Newton
+        step uses it). Called by SNES on every rank with the same norms. Collective."""
         xnorm, ynorm, fnorm = norms
-        R = PETSc.SNES.ConvergedReason
         rtol, atol, stol, _ = snes.getTolerances()
         if it == 0:
             self._f0, self._stalled = fnorm, False
+            self.problem.set_tolerance(max(atol, rtol * fnorm))
         if not np.isfinite(fnorm):
-            return R.DIVERGED_FNORM_NAN
+            return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+        B = self.problem.approximation_bound
+        reason, stalled = self._verdict(it, fnorm + B, xnorm, ynorm, rtol, atol, stol)
+        if B > 0 and reason == PETSc.SNES.ConvergedReason.ITERATING and \
+                self._verdict(it, fnorm, xnorm, ynorm, rtol, atol, stol)[0] != reason:
+            n = self.problem.exact_residual(snes, self.x, self.problem.b)
+            exact = self.problem.b.norm()
+            if self.comm.rank == 0:
+                log.info("  lam %.6g  Newton %d  |R| %.3e + bound %.3e: %d linearised points "
+                         "solved again, |R| %.3e", self._trial_lam, it, fnorm, B, n, exact)
+            if self._hist:
+                self._hist[-1] = float(exact)
+            if not np.isfinite(exact):
+                return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+            B = self.problem.approximation_bound
+            reason, stalled = self._verdict(it, exact + B, xnorm, ynorm, rtol, atol, stol)
+        self._stalled = stalled
+        return reason
+
+    def _verdict(self, it, fnorm, xnorm, ynorm, rtol, atol, stol):
+        """(reason, stalled) of the convergence test for the norm ``fnorm``."""
+        R = PETSc.SNES.ConvergedReason
         if fnorm < atol:
-            return R.CONVERGED_FNORM_ABS
+            return R.CONVERGED_FNORM_ABS, False
         if it == 0:
-            return R.ITERATING
+            return R.ITERATING, False
         if fnorm <= rtol * self._f0:
-            return R.CONVERGED_FNORM_RELATIVE
+            return R.CONVERGED_FNORM_RELATIVE, False
         if stol > 0 and ynorm < stol * xnorm:
-            return R.CONVERGED_SNORM_RELATIVE
+            return R.CONVERGED_SNORM_RELATIVE, False
         if it >= self.stall_its and fnorm <= self.stall_rtol * self._f0:
-            self._stalled = True
-            return R.CONVERGED_ITS
-        return R.ITERATING
+            return R.CONVERGED_ITS, True
+        return R.ITERATING, False
 
     def _monitor(self, snes, it: int, fnorm: float) -> None:
         """SNES monitor: keep |R| and show the iteration's progress (rank 0 logs). Collective
@@ -420,11 +466,13 @@ class MacroSolver:
     def _record(self, lam, dlam, its, reason, cut, reactions, wall, timings) -> StepRecord:
         st = self.problem.stats
         loc = np.array([st.evaluations, st.point_evaluations, st.iterations, st.failures,
-                        st.unstable], dtype=np.int64)
+                        st.unstable, st.reused, st.shared, st.moved, st.verified],
+                       dtype=np.int64)
         with self.problem.timings("communication"):
             tot = self.comm.allreduce(loc)
             mx = self.comm.allreduce(st.max_iterations, op=_max_op())
             per_rank = self.comm.allgather(timings)
+            busy = np.array(self.comm.allgather(float(st.busy)))
         return StepRecord(
             step=self._step_offset + len(self.records) + 1, load=float(lam), dlam=float(dlam),
             snes_iterations=int(its),
@@ -437,7 +485,11 @@ class MacroSolver:
             micro_failures=int(tot[3]), reactions=reactions,
             grip_displacement=self.problem.grip_displacements(),
             timings={k: [t[k] for t in per_rank] for k in timings}, wall=float(wall),
-            micro_unstable=int(tot[4]))
+            micro_unstable=int(tot[4]), micro_points_reused=int(tot[5]),
+            micro_points_shared=int(tot[6]), micro_points_moved=int(tot[7]),
+            micro_points_verified=int(tot[8]), reuse_max_error=float(st.max_error),
+            reuse_bound=float(st.bound), micro_seconds_max=float(busy.max()),
+            micro_seconds_mean=float(busy.mean()))
 
     def _log(self, rec: StepRecord) -> None:
         if self.comm.rank != 0:
@@ -448,6 +500,11 @@ class MacroSolver:
                  "unstable %d  cut-backs %d  %s", rec.step, rec.load, rec.snes_iterations, res,
                  rec.micro_iterations, rec.micro_max_iterations, rec.micro_failures,
                  rec.micro_unstable, rec.cutbacks, forces)
+        log.info("  points solved %d, reused %d (largest est. error %.1e, bound %.1e), shared "
+                 "%d, moved %d, re-solved %d; micro s per rank max %.2f mean %.2f",
+                 rec.micro_point_evaluations, rec.micro_points_reused, rec.reuse_max_error,
+                 rec.reuse_bound, rec.micro_points_shared, rec.micro_points_moved,
+                 rec.micro_points_verified, rec.micro_seconds_max, rec.micro_seconds_mean)
         if rec.reason == STALL_REASON:
             log.info("  step %d accepted by the stall rule: |R| %.3e <= %.3g |R0| (%.3e) after "
                      "%d iterations, the residual no longer falling (micro points switching "

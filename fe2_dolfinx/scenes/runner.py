@@ -74,6 +74,7 @@ def _cells(scene, rule, ct, names, reg, i):
 def build_scene(scene: Scene, comm):
     """Wire the scene's run (mesh, regions, grips, solver). Collective."""
     from ..macro.build import build_fe2
+    from ..macro.coupling import WorkOptions
     from ..macro.problem import Grip
     from ..macro.quadrature import QuadratureRule
     from ..macro.solver import LoadPath
@@ -109,7 +110,8 @@ def build_scene(scene: Scene, comm):
     S = build_fe2(msh, regions, grips, use_Q=phys["use_Q"], use_H=phys["higher_order"],
                   quadrature_degree=phys["quadrature_degree"],
                   snes_options=scene.snes_options(), load_path=LoadPath(**ld),
-                  prefix=scene.tables["solver"]["prefix"], warm_start=phys["warm_start"])
+                  prefix=scene.tables["solver"]["prefix"], warm_start=phys["warm_start"],
+                  work=WorkOptions(**scene.tables["work"]))
     return S
 
 
@@ -181,6 +183,9 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
                  S.msh.topology.index_map(2).size_global * S.rule.nq, comm.size,
                  [r["name"] for r in scene.regions], scene.tables["physics"]["use_Q"],
                  scene.tables["physics"]["higher_order"])
+        wk = scene.tables["work"]
+        log.info("micro work: reuse %s (factor %g), share %s, balance %s", wk["reuse"],
+                 wk["reuse_factor"], wk["share"], wk["balance"])
     records = S.solver.solve(scene.tables["load"]["target"])
     writer.finish()
     return SceneRun(S, writer, records)

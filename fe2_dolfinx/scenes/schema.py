@@ -148,6 +148,12 @@ SCHEMA = {
         "pc_factor_mat_solver_type": (_str, "mumps"),
         "petsc_options": (_petsc_table, {}),
     },
+    "work": {
+        "reuse": (_bool, False),
+        "reuse_factor": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 0.1),
+        "share": (_bool, True),
+        "balance": (_choice("cost", "off"), "cost"),
+    },
     "output": {
         "dir": (_str, None),
         "xdmf": (_bool, True),
@@ -199,7 +205,7 @@ class Scene:
         raw: the scene as read (after overrides), for provenance.
         path: the scene file (None for an in-memory scene).
         tables: validated tables ``scene``, ``mesh``, ``load``, ``physics``, ``solver``,
-            ``output`` with defaults filled in.
+            ``work``, ``output`` with defaults filled in.
         regions: validated ``[[regions]]`` entries.
         bcs: validated ``[[bcs]]`` entries; ``displacement`` as [ux|None, uy|None].
         models: the micro models, one per region (when created).
@@ -262,6 +268,13 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
     if not ld["min_step"] <= ld["initial_step"] <= ld["max_step"]:
         raise SceneError(f"scene.load: expected min_step <= initial_step <= max_step, got "
                          f"{ld['min_step']}, {ld['initial_step']}, {ld['max_step']}")
+    if tables["work"]["reuse_factor"] >= 1.0:
+        raise SceneError(f"scene.work.reuse_factor: expected a number in (0, 1), got "
+                         f"{tables['work']['reuse_factor']}")
+    if tables["work"]["reuse"] and tables["physics"]["warm_start"] != "latest":
+        raise SceneError("scene.work.reuse: needs scene.physics.warm_start = \"latest\" (a "
+                         "reused point keeps its last solve's state as its warm start), got "
+                         f"{tables['physics']['warm_start']!r}")
     if tables["physics"]["quadrature_degree"] not in (2, 4, 6):
         # Gauss rules on quads: 2 -> 2x2, 4 -> 3x3, 6 -> 4x4 (odd degrees give the same rules)
         raise SceneError(f"scene.physics.quadrature_degree: expected 2, 4 or 6, got "
