@@ -337,8 +337,9 @@ class Coupler:
         c_max = 0.0 if exact else self._c_max
         with together(self.comm, "micro work plan"), self.timings("other"):
             theta = scaled_kinematics(F, H, self.ell)
-            jobs = [self._job(k, F, H, theta, m if same else None, exact, budget, c_max)
-                    for k in range(len(self.regions))]
+            upgrade = same and tangent and not m.tangent     # the memo lacks the tangent
+            jobs = [self._job(k, F, H, theta, m if same else None, exact, upgrade, budget,
+                              c_max) for k in range(len(self.regions))]
         self._jobs_now = [j for j, _ in jobs]
         results = self._solve(self._jobs_now, want, c_max)
         self._jobs_now = None
@@ -359,13 +360,13 @@ class Coupler:
         with self.timings("communication"):
             for f in self.fields.values():
                 f.x.scatter_forward()
-        all_tangent = tangent and (not same or m.tangent or not exact)
-        self._memo = _Memo(F, H, responses, all_tangent, ok, approx, bound, approximated)
+        # every row has its tangent now when asked: kept rows only where the memo had them
+        self._memo = _Memo(F, H, responses, tangent, ok, approx, bound, approximated)
         with self.timings("other"):
             release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
         return ok
 
-    def _job(self, k, F, H, theta, memo, exact, budget, c_max):
+    def _job(self, k, F, H, theta, memo, exact, upgrade, budget, c_max):
         """Region k's points to solve now (a :class:`~.workplan.Job`), and which rows are kept
         from the memo or linearised from their own record (``keep``, ``predict``). Local."""
         r, mem = self.regions[k], self.memory[k]
@@ -374,9 +375,12 @@ class Coupler:
         keep = np.zeros(n, bool)
         predict = np.zeros(n, bool)
         if memo is not None:          # the same iterate again
-            if exact:                 # solve what was linearised, keep the rest
+            if exact and not upgrade:     # solve what was linearised, keep the rest
                 solve = memo.approx[k].copy()
                 keep = ~solve
+                start = r.start
+            elif exact:                   # ... and the tangent is wanted: solve everything
+                solve = np.ones(n, bool)
                 start = r.start
             else:                     # the tangent is wanted now: solve what lacks it; the
                 predict = memo.approx[k].copy()   # reused rows are linearised again (same θ)
@@ -467,7 +471,7 @@ class Coupler:
             its = np.zeros(n, np.int64)
             resid = np.zeros(n)
             stable = mem.stable.copy()
-            has_stable = False
+            has_stable = mem.has_stable
             if memo is not None:
                 old = memo.responses[k]
                 for key in keys:

@@ -100,6 +100,7 @@ class PointMemory:
         self.fields = {k: np.zeros((m, SIZES[k])) for k in self.keys}
         self.kappa = np.full((m, 2, 2), np.inf)
         self.stable = np.ones(self.n, bool)
+        self.has_stable = False       # the model has given stability verdicts
         self.cost = np.ones((self.n, 2))
         self.fresh = np.zeros(self.n, bool)
         self._snapshot = self._copy()
@@ -170,6 +171,7 @@ class PointMemory:
                 self.cost[idx, col] = 1.0 + np.asarray(iterations, dtype=float)
             if stable is not None:
                 self.stable[idx] = np.asarray(stable, bool)
+                self.has_stable = True
             self.fresh[idx] = True
             return
         k = len(idx)
@@ -200,6 +202,7 @@ class PointMemory:
         self.have[idx] = bool(tangent)
         if stable is not None:
             self.stable[idx] = np.asarray(stable, bool)
+            self.has_stable = True
         if iterations is not None:
             col = self.fresh[idx].astype(int)
             self.cost[idx, col] = 1.0 + np.asarray(iterations, dtype=float)

@@ -156,7 +156,8 @@ def exchange(comm, outgoing: list) -> list:
                             for _, dt, sh in sp) for sp in rspecs], dtype=np.int64)
     if max(scounts.sum(), rcounts.sum()) >= 2 ** 31:
         raise RuntimeError("workplan.exchange: more than 2 GiB in one exchange")
-    sbuf = np.frombuffer(b"".join(chunks), dtype=np.uint8) if scounts.sum() else np.zeros(1, np.uint8)
+    sbuf = (np.frombuffer(b"".join(chunks), dtype=np.uint8) if scounts.sum()
+            else np.zeros(1, np.uint8))
     rbuf = np.empty(max(int(rcounts.sum()), 1), dtype=np.uint8)
     sdis = np.concatenate([[0], np.cumsum(scounts)[:-1]]).astype(np.int32)
     rdis = np.concatenate([[0], np.cumsum(rcounts)[:-1]]).astype(np.int32)
@@ -322,8 +323,10 @@ class WorkPlan:
 
     # ------------------------------------------------------------------ planning
     def _radii(self, jobs: list, c_max: float, tangent: bool) -> list:
-        """Per region the largest θ distance the budget allows between two points anywhere
-        in it (0: exact sharing only). Collective (one small allreduce) when inexact."""
+        """Per region the θ distance r the budget allows for its heaviest point with its
+        smallest curvature (docs/theory.md §10; 0: exact sharing only): the grid of
+        :meth:`_cell_keys` has cells of diagonal r. Collective (one small allreduce) when
+        inexact."""
         nreg = len(jobs)
         if not (self.share and c_max > 0 and tangent):
             return [0.0] * nreg
@@ -365,11 +368,10 @@ class WorkPlan:
 
         Tasks of a region with equal ``key`` (default: the kinematics cell hash,
         :meth:`_cell_keys`: bitwise equal θ for exact sharing; within a budget, one cell of a
-        grid of side ``r / √12`` in θ, so that any two of them are within r, the largest
-        distance the budget allows anywhere in the region) form a candidate group led by its
-        task of lowest global id; a member whose cell differs from the leader's (a hash
-        collision) or that fails its own bound against the leader's curvature stays alone.
-        O(T log T).
+        grid of side ``r / √12`` in θ, so that any two of them are within r, :meth:`_radii`)
+        form a candidate group led by its task of lowest global id; a member whose cell
+        differs from the leader's (a hash collision) or that fails its own bound against the
+        leader's curvature stays alone. O(T log T).
         """
         T = len(tab["gid"])
         rep = np.arange(T)
@@ -537,7 +539,8 @@ class WorkPlan:
                                                               st))
                 if not batches:      # one (empty) call per region and evaluation, as before
                     e = np.zeros(0, np.int64)
-                    batches[_spec(job.state)] = [(e, job.F[:0], None if job.H is None else job.H[:0],
+                    batches[_spec(job.state)] = [(e, job.F[:0],
+                                                  None if job.H is None else job.H[:0],
                                                   job.state.take(e))]
                 outs = []
                 for spec in sorted(batches, key=str):
