@@ -121,8 +121,9 @@ class Checkpointer:
             names = comm.bcast(names, root=0)
             for name in names:
                 arrays[f"r{k}.s.{name}"] = _gather(comm, r.committed.arrays[name])
-            for name, a in sorted(S.coupler.memory_arrays(k).items()):   # reuse records
-                arrays[f"r{k}.m.{name}"] = _gather(comm, a)
+            mem = S.coupler.memory_arrays(k)               # solve records (reuse.py)
+            for name in comm.bcast(sorted(mem), root=0):   # the same names on every rank
+                arrays[f"r{k}.m.{name}"] = _gather(comm, mem[name])
         with together(comm, f"writing the checkpoint {str(self.path)!r}"):
             if comm.rank == 0:
                 arrays = {k: _join(v) for k, v in arrays.items()}
@@ -209,6 +210,11 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
         for what in _method_changes(saved.get("input", {}), scene.get("input", {})):
             if comm.rank == 0:
                 log.warning("resume: %s (a method option: the run goes on with it)", what)
+        w_old = (saved.get("input", {}) or {}).get("work", {}) or {}
+        w_new = (scene.get("input", {}) or {}).get("work", {}) or {}
+        if w_old != w_new and comm.rank == 0:
+            log.warning("resume: work = %s here, %s in the checkpoint (how the micro work is "
+                        "spent: the run goes on with it)", w_new, w_old)
         # the same input can build other models when the code changed (a new default): allowed,
         # but said (run.json's provenance records both commits)
         for k, (a, b) in enumerate(zip(saved.get("models", []), scene.get("models", []))):
@@ -280,7 +286,7 @@ def _method_changes(saved: dict, now: dict) -> list[str]:
 
 
 def _scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output, load target and stops and
+    """'' if the scene inputs agree apart from output, work, load target and stops and
     :data:`METHOD_PARAMS`,
     else the first key."""
     def strip(d):

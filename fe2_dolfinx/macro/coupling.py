@@ -252,7 +252,8 @@ class Coupler:
             w = rule.areas()
             self._weight = np.stack([w * rule.gradient_bound(), w], axis=1)
             self._C = 2.0 * _compat.residual_support_factor(u.function_space, rule.nq, comm)
-        arrays_ok = all(isinstance(r.committed, ArrayState) for r in regions)
+        arrays_ok = bool(comm.allreduce(int(all(isinstance(r.committed, ArrayState)
+                                                for r in regions)), op=_min_op()))
         self.plan = None
         if arrays_ok and (self.work.share or (self.work.balance != "off" and comm.size > 1)):
             self.plan = WorkPlan(comm, rule.coordinates(), regions, share=self.work.share,
@@ -657,3 +658,8 @@ class Coupler:
 def _max_op():
     from mpi4py import MPI
     return MPI.MAX
+
+
+def _min_op():
+    from mpi4py import MPI
+    return MPI.MIN

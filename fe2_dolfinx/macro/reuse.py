@@ -241,15 +241,16 @@ class PointMemory:
     def arrays(self) -> dict:
         """The committed records as point-major arrays (for checkpoints; without ``track``
         only the costs and stability verdicts)."""
-        return {k: v.copy() for k, v in self._snapshot.items() if len(v) == self.n}
+        return {k: v.copy() for k, v in self._snapshot.items()
+                if self.track or k in ("cost", "stable")}
 
     def load(self, arrays: dict) -> None:
         """Restore committed records written by :meth:`arrays` (rows already matched to this
         rank's points). Records written without ``track`` (costs only) restore the costs and
         leave the responses empty (nothing reusable until solved again); tracked records read
         without ``track`` restore the costs. Raises ValueError if names or shapes do not fit."""
-        want = {k: v for k, v in self._copy().items() if len(v) == self.n}
         basic = {"cost", "stable"}
+        want = {k: v for k, v in self._copy().items() if self.track or k in basic}
         arrays = {k: v for k, v in arrays.items() if k in want or k in basic}
         names = set(arrays)
         if not (names == set(want) or names == basic):

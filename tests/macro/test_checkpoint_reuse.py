@@ -21,10 +21,10 @@ from test_checkpoint import SCENE  # noqa: E402
 pytestmark = pytest.mark.mpi
 
 
-def _scene(**load):
+def _scene(reuse=True, **load):
     raw = copy.deepcopy(SCENE)
     raw["load"].update(load)
-    raw["work"] = {"reuse": True, "balance": "cost"}
+    raw["work"] = {"reuse": reuse, "balance": "cost"}
     raw["solver"] = {"snes_rtol": 1e-8, "snes_atol": 1e-10}
     return parse_scene(raw)
 
@@ -56,3 +56,15 @@ def test_resume_with_reuse_continues_the_same_load_path(tmp_out):
         assert float(rb["right_Rx"]) == pytest.approx(float(ra["right_Rx"]), rel=1e-9, abs=1e-12)
     for r1, r2 in zip(whole.records[2:], rest.records):
         np.testing.assert_allclose(r1.reuse_bound, r2.reuse_bound, rtol=1e-6, atol=1e-20)
+
+
+def test_a_resume_may_switch_reuse_on(tmp_out, caplog):
+    """``[work]`` is how the micro work is spent, not the physics: a checkpoint written with
+    reuse off resumes with reuse on (the records start empty: costs only), said in the log."""
+    comm = MPI.COMM_WORLD
+    run_scene(_scene(reuse=False, target=0.2), comm, tmp_out / "a")
+    with caplog.at_level("WARNING", logger="fe2_dolfinx.macro.checkpoint"):
+        on = run_scene(_scene(target=0.4), comm, tmp_out / "b", resume=tmp_out / "a")
+    assert on.records and on.records[-1].load == pytest.approx(0.4)
+    if comm.rank == 0:
+        assert any("resume: work = " in r.getMessage() for r in caplog.records)
