@@ -14,7 +14,7 @@ Life cycle of the micro state (per region):
   re-evaluates from the memo's trial state with ``want.tangent=True`` (a network RVE then
   converges in 0-1 iterations and factorises again).
 
-Work (:class:`WorkOptions`, scene table ``[work]``, ``docs/theory.md`` §10): a point whose
+Work (:class:`WorkOptions`, scene table ``[work]``, ``docs/theory.md`` §11): a point whose
 kinematics moved little since its last solve may take that solve linearised (``reuse``, under
 an error bound tied to the Newton tolerance; :mod:`.reuse`); points with the same kinematics and
 start state are solved once (``share``); the solves are balanced across ranks by recorded cost,
@@ -104,7 +104,7 @@ class MicroStats:
 
 @dataclass(frozen=True)
 class WorkOptions:
-    """How the coupler spends micro work (scene table ``[work]``; ``docs/theory.md`` §10).
+    """How the coupler spends micro work (scene table ``[work]``; ``docs/theory.md`` §11).
 
     Attributes:
         reuse: a point whose kinematics moved little since its last solve takes that solve's

@@ -112,7 +112,7 @@ class GripProblem:
 
     def set_tolerance(self, tol: float) -> None:
         """The Newton tolerance on |R| of the attempt (approximations are kept within a share
-        of it, ``docs/theory.md`` §10). Local."""
+        of it, ``docs/theory.md`` §11). Local."""
 
     @property
     def approximation_bound(self) -> float:

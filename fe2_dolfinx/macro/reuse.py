@@ -1,7 +1,7 @@
 """What each Gauss point remembers of its last micro solve: reuse under error control.
 
 A point whose kinematics moved little since its last converged solve (with tangent) can take
-its response from that solve and its tangent instead of solving again (``docs/theory.md`` §10):
+its response from that solve and its tangent instead of solving again (``docs/theory.md`` §11):
 
     P ≈ P_s + ∂P/∂F : ΔF + ∂P/∂H ⋮ ΔH,      Q ≈ Q_s + ∂Q/∂F : ΔF + ∂Q/∂H ⋮ ΔH,
 
@@ -31,7 +31,7 @@ SIZES = {"P": 4, "dPdF": 16, "Q": 2, "dQdF": 8, "dPdH": 32, "dQdH": 16}
 #: directions after one secant of 1e-2 / 1e-3): up to 0.5 along the secant's own direction
 #: (the factor ½ of the second-order term), up to 6.1 for the neo-Hooke model (2000 points)
 #: and 8.0 for a 40-fibril network RVE with H (40 points); 16 keeps twice that margin and
-#: costs little, since the error grows with the square of the move (docs/theory.md §10)
+#: costs little, since the error grows with the square of the move (docs/theory.md §11)
 CURVATURE_SAFETY = 16.0
 #: the largest move |Δθ| over which a linearisation is used at all: a second-order estimate is
 #: trusted for the small moves of late Newton iterates (1e-6 .. 1e-10 measured), not for the
@@ -257,9 +257,19 @@ class PointMemory:
             raise ValueError(f"reuse records: expected arrays {sorted(want)}, got "
                              f"{sorted(arrays)}")
         for k, a in arrays.items():
-            if a.shape != want[k].shape:
-                raise ValueError(f"reuse records: {k!r} has shape {a.shape}, expected "
-                                 f"{want[k].shape}")
+            if a.shape != want[k].shape or a.dtype != want[k].dtype:
+                raise ValueError(f"reuse records: {k!r} has shape {a.shape} ({a.dtype}), "
+                                 f"expected {want[k].shape} ({want[k].dtype})")
+        # values a damaged or edited file could hold that would make a reuse wrong
+        bad = not np.all(np.isfinite(arrays["cost"]) & (arrays["cost"] >= 1))
+        if "have" in arrays:
+            h = arrays["have"]
+            bad |= not np.all(np.isfinite(arrays["theta"][h]))
+            bad |= any(not np.all(np.isfinite(arrays[k][h])) for k in arrays if k[:2] == "f.")
+            bad |= bool(np.any(np.isnan(arrays["kappa"]) | (arrays["kappa"] < 0)))
+        if bad:
+            raise ValueError("reuse records: non-finite responses or kinematics of a recorded "
+                             "point, a negative curvature or a cost below 1 (a damaged file?)")
         full = PointMemory(self.n, self.keys, self.ell, self.track)._copy()   # empty records
         full.update({k: np.asarray(v) for k, v in arrays.items()})
         self._set(full)

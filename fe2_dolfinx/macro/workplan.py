@@ -9,7 +9,7 @@ recorded costs, never on the rank count or on timing:
 
 1. **Sharing.** Within a region, points with the same kinematics (bitwise; or, where an error
    budget is given, in one cell of a grid in the scaled kinematics whose side the budget sets,
-   ``docs/theory.md`` §10) and the same start state (compared by a 128-bit BLAKE2 digest of the
+   ``docs/theory.md`` §11) and the same start state (compared by a 128-bit BLAKE2 digest of the
    state's arrays) form a group; the point of lowest global id is solved, the others take its
    response (exactly when their kinematics are equal, else linearised with its tangent) and
    its trial state.
@@ -74,7 +74,7 @@ class Job:
         cost: (m,) recorded cost of each solve.
         kappa: (m, 2) curvature estimates of P and Q (inf: unknown), for inexact sharing.
         weight: (m, 2) the point's [w g, w] (area x gradient bound, area) of the residual
-            bound (docs/theory.md §10).
+            bound (docs/theory.md §11).
     """
 
     idx: np.ndarray
@@ -324,7 +324,7 @@ class WorkPlan:
     # ------------------------------------------------------------------ planning
     def _radii(self, jobs: list, c_max: float, tangent: bool) -> list:
         """Per region the θ distance r the budget allows for its heaviest point with its
-        smallest curvature (docs/theory.md §10; 0: exact sharing only): the grid of
+        smallest curvature (docs/theory.md §11; 0: exact sharing only): the grid of
         :meth:`_cell_keys` has cells of diagonal r. Collective (one small allreduce) when
         inexact."""
         nreg = len(jobs)
@@ -421,7 +421,7 @@ class WorkPlan:
                 coupler times and counts it).
             want: what the evaluation asks for (inexact sharing needs tangents).
             c_max: the largest contribution to the residual bound one point may add
-                (docs/theory.md §10); 0: only exact sharing.
+                (docs/theory.md §11); 0: only exact sharing.
             local_digests: ``local_digests(k, rows) -> (len(rows), 2) uint64`` digests of the
                 start states of rows of job k (asked only for points in candidate groups).
         """

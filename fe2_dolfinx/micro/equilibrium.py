@@ -35,7 +35,7 @@ from .network import Network
 log = logging.getLogger(__name__)
 
 __all__ = ["NetworkTopology", "NetworkMechanics", "NewtonOptions", "EquilibriumResult",
-           "solve_equilibrium", "minimize_energy", "condense", "TWO_PI"]
+           "solve_equilibrium", "minimize_energy", "solve_stabilized", "condense", "TWO_PI"]
 
 TWO_PI = 2.0 * np.pi
 #: the blocks of the stiffness (free/boundary rows x free/boundary columns), in storage order
@@ -414,11 +414,14 @@ class NetworkMechanics:
             out["dg_dcap"] = self.dg_dcap(x, cap)
         return out
 
-    def factorize(self, vals: np.ndarray):
+    def factorize(self, vals: np.ndarray, rows=None, shift=None):
         """Factorisations of the ii blocks of many points (one batch).
 
         Args:
-            vals: (k, nnz_ii) ii-block data (``K[:, topo.kslice("ii")]``, shifts included).
+            vals: (k, nnz_ii) ii-block data (``K[:, topo.kslice("ii")]``); or, with ``rows``,
+                the full stiffness data K (·, nnz_K), of which the rows ``rows`` are factorised
+                (the compiled backend reads them in place, without a copy).
+            shift: (k,) added to each point's diagonal (default none).
 
         Returns:
             an object with ``solve(rhs, lanes=None)`` (rhs (k', nf) or (k', nf, m) for the
@@ -427,10 +430,17 @@ class NetworkMechanics:
             (LDLᵀ, or LDU for the chord model); reference: SuperLU (:class:`BlockLU`).
         """
         symmetric = self.topo.rotation != "chord"
+        topo = self.topo
         if self.compiled:
             from .ldl import BatchedLDL
-            return BatchedLDL(self.topo.ldl_symbolic, vals, 0, symmetric)
-        return SuperLUBatch(self.topo, vals)
+            off = 0 if rows is None else topo.k_offsets["ii"][0]
+            return BatchedLDL(topo.ldl_symbolic, vals, off, symmetric, rows=rows, shift=shift)
+        if rows is not None:
+            vals = vals[rows, topo.kslice("ii")]
+        if shift is not None:
+            vals = np.array(vals)
+            vals[:, topo.diag_ii] += np.asarray(shift)[:, None]
+        return SuperLUBatch(topo, vals)
 
     def step_scale(self, xf, dx, opts, theta) -> np.ndarray:
         """(k,) largest factor ≤ 1 keeping each step within the trust limits of ``opts``
@@ -614,6 +624,8 @@ class NewtonOptions:
             fails (warm scene-2 points with a pair inside the barrier: the full Newton step
             crossed the pair, and six rejected steps raised the shift before any step was
             accepted, 12 iterations instead of 3; ``docs/performance.md``).
+        nonmonotone: :func:`solve_stabilized` accepts a step whose scaled residual norm is
+            below this many times the current one (a non-monotone test: see there).
         mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
             applied after a singular factorisation; a shift relaxed below it is dropped.
         mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
@@ -645,6 +657,7 @@ class NewtonOptions:
     mu_reject: float = 1e-6
     xtol: float = 1e-12
     max_gap_closure: float = 0.5
+    nonmonotone: float = 10.0
 
 
 @dataclass
@@ -685,18 +698,30 @@ def _factorize(A, diag_pivot_thresh: float = DIAG_PIVOT_THRESH, order: str = "MM
                      options=dict(SymmetricMode=True))
 
 
-def _negative_pivots(lu, n_blocks: int, nf: int) -> np.ndarray:
-    """Negative eigenvalues of each diagonal block of a factorised symmetric block-diagonal
-    matrix (Sylvester's law of inertia: with symmetric pivoting, P A Pᵀ = L D Lᵀ with
-    D = diag(U)); −1 for a block in which an off-diagonal pivot was taken (inertia unknown).
+#: a pivot counts as positive only above this fraction of its matrix's largest diagonal entry:
+#: a zero-energy (floppy) mode gives a pivot of round-off size and either sign, which must not
+#: decide a stability verdict (nor depend on the batch, where the compiled backend's loops
+#: round differently for few and many points); the physical pivots of a soft network are
+#: 1e-8 of the largest and more (500 fibrils, K = 0.005: 8 against 3e8)
+PIVOT_TOL = 1e-13
+
+
+def _negative_pivots(lu, n_blocks: int, nf: int, scale=None) -> np.ndarray:
+    """Non-positive pivots of each diagonal block of a factorised symmetric block-diagonal
+    matrix: its negative (and zero) eigenvalues by Sylvester's law of inertia (with symmetric
+    pivoting, P A Pᵀ = L D Lᵀ with D = diag(U)); −1 for a block in which an off-diagonal pivot
+    was taken (inertia unknown). A pivot is positive above ``PIVOT_TOL · scale``.
 
     Args:
         lu: SuperLU object of the block-diagonal matrix (n_blocks blocks of size nf).
+        scale: (n_blocks,) each block's largest |diagonal entry| (default 0: the sign alone).
     """
     pc = lu.perm_c
     orig = np.empty_like(pc)
     orig[pc] = np.arange(len(pc))
-    neg = np.bincount(orig // nf, weights=lu.U.diagonal() < 0, minlength=n_blocks).astype(int)
+    blk = orig // nf
+    tol = 0.0 if scale is None else PIVOT_TOL * np.asarray(scale)[blk]
+    neg = np.bincount(blk, weights=lu.U.diagonal() <= tol, minlength=n_blocks).astype(int)
     unknown = np.unique(np.flatnonzero(lu.perm_r != pc) // nf)
     neg[unknown] = -1
     return neg
@@ -735,6 +760,7 @@ class BlockLU:
         # (seen at every Gauss point of Case 2 while the smallest eigenvalue was +0.94).
         thresh = DIAG_PIVOT_THRESH if topo.rotation == "chord" else 0.0
         self.lu = _factorize(At, diag_pivot_thresh=thresh, order="NATURAL")
+        self.scale = np.max(np.abs(vals[:, topo.diag_ii]), axis=1, initial=0.0)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve K_ii x = rhs for every point: rhs (n, nf) or (n, nf, m), same shape out."""
@@ -746,8 +772,9 @@ class BlockLU:
         return out.reshape(shape)
 
     def negative_pivots(self) -> np.ndarray:
-        """(n,) negative eigenvalues of each block (symmetric blocks), −1 where unknown."""
-        return _negative_pivots(self.lu, self.n, self.nf)
+        """(n,) non-positive pivots of each block (symmetric blocks: negative and zero
+        eigenvalues), −1 where unknown."""
+        return _negative_pivots(self.lu, self.n, self.nf, self.scale)
 
 
 class SuperLUBatch:
@@ -989,7 +1016,6 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     # the reference reuses its last factorisations for the tangent (condense); the compiled
     # backend factorises afresh at the solution (cheaper than keeping them)
     factors = None if mech.compiled else FactorCache(n, topo.nf)
-    ii = topo.kslice("ii")
     active = np.flatnonzero(np.isfinite(res))      # an invalid start cannot be repaired here
     if topo.nf == 0:
         conv[:] = True
@@ -1000,10 +1026,7 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[~done]
         if len(active) == 0 or it == opts.max_iter:
             break
-        vals = Kl[active, ii]
-        vals[:, topo.diag_ii] += (mu[active] * kscale)[:, None]
-        lu = mech.factorize(vals)
-        del vals
+        lu = mech.factorize(Kl, rows=active, shift=mu[active] * kscale)
         nfact += 1
         sing = lu.singular
         if np.any(sing):                   # exactly singular: regularise those points
@@ -1064,6 +1087,43 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 
+def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
+    """Steps ``d = −(K_ii + μ k I)⁻¹ g`` of the points ``active`` with, per point, the smallest
+    shift μ (×10 from ``opts.mu0``, up to 30 tries) for which the factorisation has no negative
+    pivot: positive definite for symmetric K_ii (a descent direction of the energy); for the
+    chord model's LDU, all pivots positive. ``mu`` is raised in place. Each round's
+    factorisation is used at once and dropped (memory: one at a time), or kept in ``factors``
+    (reference backend) when every point of the round took it.
+
+    Returns:
+        (d (k, nf), have (k,) bool: a direction was found, factorisations made).
+    """
+    topo = mech.topo
+    fd = topo.fdofs
+    dx = np.zeros((len(active), topo.nf))
+    have = np.zeros(len(active), bool)
+    todo = np.arange(len(active))
+    nfact = 0
+    for _ in range(30):
+        if len(todo) == 0:
+            break
+        lu = mech.factorize(K, rows=active[todo], shift=mu[active[todo]] * kscale)
+        neg = lu.negative_pivots()
+        nfact += 1
+        pd = neg == 0
+        if np.any(pd):
+            sel = np.flatnonzero(pd)
+            dx[todo[pd]] = -lu.solve(g[active[todo[pd]]][:, fd], sel)
+            have[todo[pd]] = True
+            if np.all(pd) and factors is not None:
+                factors.add(lu, active[todo])
+        del lu
+        bad = todo[~pd]
+        mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
+        todo = bad
+    return dx, have, nfact
+
+
 def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
                     max_iter: int = 300) -> EquilibriumResult:
@@ -1091,11 +1151,38 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     Raises:
         InputError: the model is not conservative (``rotation="chord"``).
     """
+    if mech.topo.rotation == "chord":
+        raise InputError("minimize_energy: the chord model (paper eq. 16) has no energy; "
+                         "use solve_equilibrium or solve_stabilized")
+    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "energy")
+
+
+def solve_stabilized(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
+                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
+                     max_iter: int = 300) -> EquilibriumResult:
+    """Stabilised Newton for any model, the non-conservative chord model (eq. 16) included.
+
+    The step is that of :func:`minimize_energy`, ``(K_ii + μ k I) d = −g`` with the smallest
+    shift μ for which the factorisation's pivots are all positive (for the chord model's
+    nearly symmetric Jacobian: its LDU without pivoting), so a point near an unstable
+    equilibrium (compressed fibrils, buckling) is not drawn into it but moves on as along the
+    damped dynamics ẋ = −g, like pseudo-transient continuation; μ is divided by 10 after full
+    steps, so near a stable equilibrium the steps become Newton's. Without an energy the step
+    is accepted by a non-monotone test on the scaled residual norm: finite and below
+    ``opts.nonmonotone`` times the current one (a buckling network must pass through larger
+    residuals on its way off an unstable state: with a monotone test the chord model stalled on
+    scene 1's networks at 2-5 % strip-biaxial extension, measured); otherwise halved.
+
+    Args, returns: as :func:`solve_equilibrium`; ``max_iter``: iterations.
+    """
+    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "residual")
+
+
+def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept) -> EquilibriumResult:
+    """The loop of :func:`minimize_energy` (``accept="energy"``: an Armijo test on the energy
+    change) and :func:`solve_stabilized` (``"residual"``: the non-monotone residual test)."""
     t0 = time.perf_counter()
     topo = mech.topo
-    if topo.rotation == "chord":
-        raise InputError("minimize_energy: the chord model (paper eq. 16) has no energy; "
-                         "use solve_equilibrium")
     n = x_init.shape[0]
     fd = topo.fdofs
     xf = x_init.reshape(n, -1).copy()
@@ -1111,9 +1198,9 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     g, Kl, T = ev["g"], ev["K"], ev["T"]
     thr = ev["theta"]
     res = _residual_norm(mech, g, T)
+    merit = _merit(mech, g, T)
     nfact = 0
     factors = None if mech.compiled else FactorCache(n, topo.nf)
-    ii = topo.kslice("ii")
     active = np.flatnonzero(np.isfinite(res))
     if topo.nf == 0:
         conv[:] = True
@@ -1124,39 +1211,18 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
         active = active[~done]
         if len(active) == 0 or it == max_iter:
             break
-        vals0 = Kl[active, ii]
-        # the smallest shift that makes K_ii + μ k I positive definite (per point); each
-        # round's factorisation is used at once and dropped (memory: one at a time)
-        dx = np.zeros((len(active), topo.nf))
-        have = np.zeros(len(active), bool)
-        todo = np.arange(len(active))
-        for _ in range(30):
-            if len(todo) == 0:
-                break
-            v = vals0[todo]
-            v[:, topo.diag_ii] += (mu[active[todo]] * kscale)[:, None]
-            lu = mech.factorize(v)
-            del v
-            neg = lu.negative_pivots()
-            nfact += 1
-            pd = neg == 0
-            if np.any(pd):
-                sel = np.flatnonzero(pd)
-                dx[todo[pd]] = -lu.solve(g[active[todo[pd]]][:, fd], sel)
-                have[todo[pd]] = True
-                if np.all(pd) and factors is not None:
-                    factors.add(lu, active[todo])
-            del lu
-            bad = todo[~pd]
-            mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
-            todo = bad
-        del vals0
+        dx, have, nf = _shifted_directions(mech, Kl, g, active, mu, kscale, opts, factors)
+        nfact += nf
+        if log.isEnabledFor(logging.DEBUG) and len(active) <= 4:
+            log.debug("%s it %d: residual %s, shift %s", accept, it,
+                      np.array2string(res[active], precision=3),
+                      np.array2string(mu[active], precision=1))
         its[active] += 1
         dx *= mech.step_scale(xf[active], dx, opts, thr[active])[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))
-        pending = have & (slope < 0)
+        pending = have & (slope < 0) if accept == "energy" else have.copy()
         base = xf[active]
         for ls in range(opts.ls_max + 4):
             idx = np.flatnonzero(pending)
@@ -1164,20 +1230,25 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                 break
             pts = active[idx]
             # the end of the step with its stiffness on the first trial (usually accepted: the
-            # stiffness is needed there), forces only after; the mid-point forces only
+            # stiffness is needed there), forces only after
             withK = ls == 0
             trial = base[idx].copy()
             trial[:, fd] += alpha[idx, None] * dx[idx]
-            mid = base[idx].copy()
-            mid[:, fd] += (0.5 * alpha[idx])[:, None] * dx[idx]
             ev1 = mech.evaluate(trial.reshape(len(idx), -1, 2), capsel(pts), need_K=withK,
                                 theta_ref=thr[pts])
-            gm = mech.evaluate(mid.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
-                               theta_ref=thr[pts])["g"]
-            # Simpson's rule for ΔE = α ∫₀¹ g(x + tαd)·d dt (g at t = 0 is the slope's)
-            dE = alpha[idx] / 6.0 * (slope[idx] + 4.0 * np.einsum("pf,pf->p", gm[:, fd], dx[idx])
-                                     + np.einsum("pf,pf->p", ev1["g"][:, fd], dx[idx]))
-            ok = np.isfinite(dE) & (dE <= 1e-4 * alpha[idx] * slope[idx])
+            if accept == "energy":
+                mid = base[idx].copy()
+                mid[:, fd] += (0.5 * alpha[idx])[:, None] * dx[idx]
+                gm = mech.evaluate(mid.reshape(len(idx), -1, 2), capsel(pts), need_K=False,
+                                   theta_ref=thr[pts])["g"]
+                # Simpson's rule for ΔE = α ∫₀¹ g(x + tαd)·d dt (g at t = 0 is the slope's)
+                dE = alpha[idx] / 6.0 * (slope[idx]
+                                         + 4.0 * np.einsum("pf,pf->p", gm[:, fd], dx[idx])
+                                         + np.einsum("pf,pf->p", ev1["g"][:, fd], dx[idx]))
+                ok = np.isfinite(dE) & (dE <= 1e-4 * alpha[idx] * slope[idx])
+            else:
+                mn = _merit(mech, ev1["g"], ev1["T"])
+                ok = np.isfinite(mn) & (mn < opts.nonmonotone * merit[pts])
             if np.any(ok):
                 sel = np.flatnonzero(ok)
                 ps = pts[sel]
@@ -1189,6 +1260,7 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                 g[ps], Kl[ps], T[ps] = evn["g"], evn["K"], evn["T"]
                 thr[ps] = evn["theta"]
                 res[ps] = _residual_norm(mech, evn["g"], evn["T"])
+                merit[ps] = _merit(mech, evn["g"], evn["T"])
             pending[idx[ok]] = False
             alpha[idx[~ok]] *= 0.5
         rejected = active[pending | ~have]

@@ -1,4 +1,4 @@
-"""Reuse of micro solutions under error control (docs/theory.md §10), on the macro strip with
+"""Reuse of micro solutions under error control (docs/theory.md §11), on the macro strip with
 the closed-form model (Q and H on): reuse on and off give the same committed grip forces to the
 Newton tolerance, with fewer micro solves; the acceptance test |R| + B and its re-solve path;
 the switches. Serial and under mpirun -n 2."""
