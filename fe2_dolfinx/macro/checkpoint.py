@@ -10,6 +10,9 @@ stopped:
   both) with the coordinates of their dofs;
 * every region's committed micro state (the generic :class:`~fe2_dolfinx.micro.protocol.
   ArrayState` arrays: node positions, drive, sensitivities) with the Gauss point coordinates;
+* every region's committed micro solve records (:mod:`~fe2_dolfinx.macro.reuse`: kinematics,
+  response and tangent of each point's last solve, curvature estimates, recorded costs), so
+  reuse and balancing go on as they would have;
 * the load parameter, the next increment, the cut-back count and the step records written so
   far (``run.json``'s ``steps``), and the scene input, to refuse resuming a different scene.
 
@@ -163,6 +166,9 @@ class Checkpointer:
             names = comm.bcast(names, root=0)
             for name in names:
                 arrays[f"r{k}.s.{name}"] = _gather(comm, r.committed.arrays[name])
+            mem = S.coupler.memory_arrays(k)               # solve records (reuse.py)
+            for name in comm.bcast(sorted(mem), root=0):   # the same names on every rank
+                arrays[f"r{k}.m.{name}"] = _gather(comm, mem[name])
         with together(comm, f"writing the checkpoint {str(self.path)!r}"):
             if comm.rank == 0:
                 arrays = {k: _join(v) for k, v in arrays.items()}
@@ -315,6 +321,11 @@ def load_checkpoint(S, path, scene: dict | None = None) -> dict:
         for what in _method_changes(saved.get("input", {}), scene.get("input", {})):
             if comm.rank == 0:
                 log.warning("resume: %s (a method option: the run goes on with it)", what)
+        w_old = (saved.get("input", {}) or {}).get("work", {}) or {}
+        w_new = (scene.get("input", {}) or {}).get("work", {}) or {}
+        if w_old != w_new and comm.rank == 0:
+            log.warning("resume: work = %s here, %s in the checkpoint (how the micro work is "
+                        "spent: the run goes on with it)", w_new, w_old)
         # the same input can build other models when the code changed (a new default): allowed,
         # but said (run.json's provenance records both commits)
         for k, (a, b) in enumerate(zip(saved.get("models", []), scene.get("models", []))):
@@ -368,7 +379,7 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
                 raise InputError(f"resume: {str(path)!r}: the displacement is not finite or has "
                                  f"the wrong size (a damaged or hand-edited checkpoint)")
             u_older = z["u_older"][j].reshape(-1) if meta["has_older"] else None
-            states = []
+            states, records = [], []
             for k, r in enumerate(S.coupler.regions):
                 jr = _match(z[f"r{k}.x"], coords[r.points], scale,
                             f"Gauss points of region {r.name!r}")
@@ -387,6 +398,9 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
                                          f"shape {a.shape[1:]} per point, the model's "
                                          f"{want.shape[1:]}")
                 states.append(ArrayState(len(r.points), arr))
+                pm = f"r{k}.m."                  # solve records (reuse.py); older files: none
+                records.append({key[len(pm):]: z[key][jr] for key in z.files
+                                if key.startswith(pm)})
     except InputError:
         raise
     except Exception as exc:         # noqa: BLE001 -- inconsistent arrays of a damaged file
@@ -399,6 +413,12 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
     for r, st in zip(S.coupler.regions, states):
         r.committed = st
         r.start = st
+    for k, (r, rec) in enumerate(zip(S.coupler.regions, records)):
+        if rec:
+            try:
+                S.coupler.load_memory(k, rec)
+            except ValueError as exc:
+                raise InputError(f"resume: region {r.name!r}: {exc}") from None
     return u_older
 
 
@@ -416,12 +436,13 @@ def _method_changes(saved: dict, now: dict) -> list[str]:
 
 
 def _scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output, load target and stops and
+    """'' if the scene inputs agree apart from output, work, load target and stops and
     :data:`METHOD_PARAMS`,
     else the first key."""
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
+        d.get("input", {}).pop("work", None)    # how the micro work is spent, not the physics
         for name in ("target", "stops"):    # where the path ends or lands, not how it steps
             d.get("input", {}).get("load", {}).pop(name, None)
         for r in d.get("input", {}).get("regions", []) or []:
