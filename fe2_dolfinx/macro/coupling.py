@@ -30,6 +30,7 @@ import logging
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -582,6 +583,40 @@ class Coupler:
             bad = np.flatnonzero(~np.asarray(resp.converged, dtype=bool))
             for i in r.points[bad]:
                 out.append((r.name, X[i].round(6).tolist(), F[i].round(6).tolist()))
+        return out
+
+    def save_failure_replays(self, folder, limit: int, note: dict) -> list:
+        """Write a replay file (:mod:`fe2_dolfinx.micro.replay`) for each of at most ``limit``
+        owned points that failed in the last evaluation: the model's spec, the point's F (and
+        H) and the start state it was evaluated from, so that ``fe2 rve --replay FILE``
+        evaluates it again. Local (each rank writes its own points; names carry the global
+        point's coordinates). Models without a spec (not built by the registry) are skipped.
+
+        Returns:
+            the paths written.
+        """
+        from ..micro.replay import save_replay
+        m = self._memo
+        if m is None or limit <= 0:
+            return []
+        X = self.rule.coordinates()
+        out = []
+        for r, resp in zip(self.regions, m.responses):
+            spec = getattr(r.model, "spec", None)
+            if spec is None or not hasattr(r.start, "take"):
+                continue
+            bad = np.flatnonzero(~np.asarray(resp.converged, dtype=bool))
+            for j in bad:
+                if len(out) >= limit:
+                    return out
+                i = r.points[j]
+                x = X[i]
+                why = "" if resp.failure is None else str(resp.failure[j])
+                name = f"{note.get('tag', 'eval')}_{r.name}_x{x[0]:.5g}_y{x[1]:.5g}.npz"
+                out.append(save_replay(
+                    Path(folder) / name.replace("#", "-"), spec, m.F[i], r.start.take([j]),
+                    H=None if m.H is None else m.H[i],
+                    note=dict(note, region=r.name, X=x.tolist(), failure=why)))
         return out
 
     # ------------------------------------------------------------------ life cycle

@@ -173,6 +173,12 @@ class GripProblem:
 
     #: failed points named in the log per failed evaluation (all are counted)
     LOG_FAILED_POINTS = 4
+    #: replay files written per rank and failed evaluation (see ``replay_dir``), and per run
+    REPLAYS_PER_EVALUATION = 2
+    REPLAYS_PER_RUN = 40
+    #: folder for the failed points' replay files (``fe2 rve --replay FILE``); None: none
+    replay_dir = None
+    _replays_written = 0
 
     def _log_failures(self) -> None:
         """Name the failed micro points (region, Gauss point, F) on rank 0. Collective: every
@@ -186,6 +192,20 @@ class GripProblem:
             more = len(pts) - self.LOG_FAILED_POINTS
             log.info("  micro failures at %d points: %s%s", len(pts), shown,
                      f"; and {more} more" if more > 0 else "")
+        if self.replay_dir is not None and self._replays_written < self.REPLAYS_PER_RUN:
+            self._replays_written += 1            # the same count on every rank
+            tag = f"fail{self.failed_evaluations:03d}"
+            try:
+                paths = self.coupler.save_failure_replays(
+                    self.replay_dir, self.REPLAYS_PER_EVALUATION,
+                    dict(tag=tag, failed_evaluation=self.failed_evaluations))
+            except OSError as exc:                 # a full disk must not stop the run
+                log.warning("could not write micro replay files to %s: %s", self.replay_dir, exc)
+                paths = []
+            n = self.comm.allreduce(len(paths))
+            if self.comm.rank == 0 and n:
+                log.info("  %d replay file(s) of failed points in %s (fe2 rve --replay FILE)",
+                         n, self.replay_dir)
 
     def J(self, snes, x, A, P) -> None:
         """Jacobian at ``x`` from the tangent fields (BC rows/cols identity). Collective."""

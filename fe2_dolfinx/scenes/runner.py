@@ -239,6 +239,7 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
             # step (it was complete, or is stopped before its first) can be resumed from in turn
             ckp.write(S.solver)
     S.solver.on_step.extend(on_step)
+    S.problem.replay_dir = outdir / "micro_failures"
     if comm.rank == 0:
         log.info("scene %s: %d cells, %d Gauss points, %d ranks, regions %s, Q %s, H %s",
                  scene.name, S.msh.topology.index_map(2).size_global,

@@ -185,3 +185,30 @@ def test_failed_points_are_named_in_the_log(caplog):
     for row in listed:            # each listed point moved more than the jump from identity
         F = np.array([float(v) for v in row[2:]]).reshape(2, 2)
         assert np.abs(F - np.eye(2)).max() > 0.12, first
+
+
+def test_failed_points_leave_replay_files(tmp_out):
+    """A failed evaluation writes replay files of (some of) its failed points; each holds the
+    model's spec, F and the start state, and evaluating it again reproduces the failure (the
+    command is ``fe2 rve --replay FILE``)."""
+    from fe2_dolfinx.micro.registry import create_model, register_model
+    from fe2_dolfinx.micro.replay import load_replay, run_replay
+    register_model("picky-test", lambda jump=np.inf: Picky(jump=jump), overwrite=True)
+    comm = MPI.COMM_WORLD
+    path = LoadPath(initial_step=1.0, min_step=1e-3, predictor="previous")
+    S = setup_strip(comm, create_model("picky-test", jump=0.12), ux=0.9, path=path,
+                    prefix="replay_", warm_start="committed")
+    folder = tmp_out / "micro_failures"
+    S.problem.replay_dir = folder
+    S.solver.solve()
+    assert S.problem.failed_evaluations >= 1
+    comm.barrier()
+    files = sorted(folder.glob("*.npz"))
+    assert 1 <= len(files) <= (comm.size * S.problem.REPLAYS_PER_EVALUATION
+                               * min(S.problem.failed_evaluations, S.problem.REPLAYS_PER_RUN))
+    for f in files[:3]:
+        rec = load_replay(f)
+        assert rec["spec"]["name"] == "picky-test" and rec["spec"]["params"] == {"jump": 0.12}
+        _, _, r = run_replay(f)
+        assert not r.converged[0]                  # the failure is reproduced
+        assert np.abs(rec["F"] - rec["state"]["F"][0]).max() > 0.12
