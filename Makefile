@@ -1,7 +1,7 @@
 # fe2-dolfinx: the two set-up commands (see README.md). Both install what is missing first.
 #   make demo        the main job (DEMO_CMD)
 #   make test        the tests: serial, under mpirun -n 2, then the install check
-# Also: make setup | doctor | test-serial | test-mpi | test-install | test-slow | clean
+# Also: make setup | doctor | figures | test-serial | test-mpi | test-install | test-slow | clean
 
 SHELL := /bin/bash
 .DEFAULT_GOAL := help
@@ -29,7 +29,7 @@ export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 export FE2_PYTHON := $(abspath $(PYTHON))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: help setup demo doctor test test-serial test-mpi test-install test-slow clean
+.PHONY: help setup demo doctor figures test test-serial test-mpi test-install test-slow clean
 
 help:
 	@sed -n '1,4p' Makefile | sed 's/^# \{0,1\}//'
@@ -42,6 +42,12 @@ demo: setup
 
 doctor: setup
 	$(PYTHON) -m fe2_dolfinx.cli doctor
+
+# Every PNG of docs/ from the run records in docs/figures/ (scripts/make_figures.py); drawings
+# that need a run folder: RUNS="case1=DIR case2_6x10=DIR case3_11x11=DIR" (else kept as committed).
+RUNS ?=
+figures: setup
+	MPLBACKEND=Agg $(PYTHON) scripts/make_figures.py $(foreach r,$(RUNS),--run $(r))
 
 test: setup
 	@$(MAKE) --no-print-directory test-serial

@@ -1,0 +1,410 @@
+"""Every figure of docs/ from the run records kept in docs/figures/ (``make figures``).
+
+Reads the CSV / JSON / NPZ records under ``docs/figures/`` and writes each PNG the docs show,
+named by what it shows, and the derived table ``case2/case2_mesh_6x10_vs_9x15.csv``. It
+starts no computation: the numbers are the records' own.
+
+A few drawings need data that is too large to keep (the per-RVE records of the scene-1 study,
+the micromesh snapshots of runs other than the scene-2 9 × 15 one). They are listed in
+``FROM_RUNS``: each is copied from its run folder when that folder is given
+(``--run NAME=DIR``; ``make figures RUNS="case1=OUT ..."``), and otherwise kept as committed;
+the script says which.
+
+    .venv/bin/python scripts/make_figures.py [--run NAME=DIR ...] [--check]
+
+``--check``: write nothing; exit 1 when a figure the docs name is neither made here nor listed
+in ``FROM_RUNS`` (or its file is missing).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+FIG = REPO / "docs" / "figures"
+C1, C2, C3, SE = FIG / "case1", FIG / "case2", FIG / "case3", FIG / "speed_error"
+RUN_9X15 = C2 / "run_9x15_500f_energy"
+
+# Drawings kept as committed unless their run folder is given: figure -> (run name, file in
+# the run folder, the command that makes that folder).
+FROM_RUNS = {
+    C1 / "case1_omega_vs_omega0.png": ("case1", "case1_omega_vs_omega0.png",
+                                       "demos/demo_case1_rve.py --out OUT [--reanalyse]"),
+    C1 / "case1_P_raw_vs_omega0.png": ("case1", "case1_P_raw_vs_omega0.png", "as above"),
+    C1 / "case1_P_scaled_vs_omega0.png": ("case1", "case1_P_scaled_vs_omega0.png", "as above"),
+    C1 / "case1_sigma_scaled_vs_omega0.png": ("case1", "case1_sigma_scaled_vs_omega0.png",
+                                              "as above"),
+    C1 / "case1_network_vs_affine.png": ("case1", "case1_network_vs_affine.png", "as above"),
+    C2 / "case2_6x10_deformed_micromeshes_50pct.png": (
+        "case2_6x10", "deformed_micromeshes_step0025.png",
+        "mpirun -n 2 demos/demo_case2.py --full --rotation energy --mesh 6 10 --out OUT"),
+    **{C3 / f"case3_11x11_mixed_deformed_micromeshes_{p}pct.png": (
+        "case3_11x11", f"mixed/deformed_micromeshes_step{s:04d}.png",
+        "mpirun -n 2 demos/demo_case3.py --full --rotation energy --out OUT")
+       for p, s in ((12, 5), (20, 8), (30, 22))},
+    C3 / "case3_11x11_mixed_rve_closeups_30pct.png": (
+        "case3_11x11", "mixed/rve_closeups_step0022.png", "as above"),
+}
+
+
+def read_csv(path) -> dict:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = {}
+    for k in rows[0]:
+        col = []
+        for r in rows:
+            try:
+                col.append(float(r[k]))
+            except (TypeError, ValueError):
+                col.append(np.nan)
+        out[k] = np.array(col)
+    return out
+
+
+def forces(path, strain_at_load_1):
+    """(strain %, grip force) of a forces.csv, with the unloaded state prepended."""
+    d = read_csv(path)
+    return (np.concatenate([[0.0], 100 * strain_at_load_1 * d["load"]]),
+            np.concatenate([[0.0], d["right_Rx"]]))
+
+
+def log_interp(x, xp, fp):
+    """fp at x, linear in (log x, log f) between the points (xp, fp)."""
+    return np.exp(np.interp(np.log(x), np.log(xp), np.log(fp)))
+
+
+def save(fig, path, dpi=120):
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    print(path.relative_to(REPO))
+    return path
+
+
+def force_axes(title, log=False):
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.set_xlabel("grip strain (%)")
+    ax.set_ylabel("grip force (α units)")
+    ax.set_title(title, fontsize=10)
+    if log:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both" if log else "major")
+    return fig, ax
+
+
+def curves(title, out, items, log=False):
+    """Grip force curves ``items = [(csv, strain at load 1, label, style, kwargs)]``."""
+    fig, ax = force_axes(title, log)
+    for path, e1, label, style, kw in items:
+        e, F = forces(path, e1)
+        sel = F > 0 if log else slice(None)
+        ax.plot(e[sel], F[sel], style, ms=3, label=label, **kw)
+    ax.legend(fontsize=8)
+    return save(fig, out)
+
+
+# ---------------------------------------------------------------- scene 1
+def case1_figures():
+    t = json.loads((C1 / "case1_r2_table.json").read_text())
+    fits = [("omega_linear", "Ω_xx linear"), ("scaled_P_poly2", "P/L0 poly2"),
+            ("scaled_P_power", "P/L0 power"), ("raw_P_poly2", "P raw poly2")]
+    rots = t["rotations"]
+    fig, axs = plt.subplots(1, len(rots), figsize=(4.2 * len(rots), 3.4), squeeze=False)
+    for ax, (rot, a) in zip(axs[0], rots.items()):
+        ns = sorted(int(n) for n in a["sizes"])
+        for key, label in fits:
+            r2 = [a["sizes"][str(n)]["fits"].get(key, {}).get("r2", np.nan) for n in ns]
+            ax.plot(ns, r2, "o-", ms=3, lw=1, label=label)
+        ax.axhline(t["r2_tight"], color="k", lw=0.6, ls=":")
+        ax.set_xlabel("fibrils")
+        ax.set_ylabel("r² at 30 % strain")
+        ax.set_title(f"{rot} rotation", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    return [save(fig, C1 / "case1_r2_vs_size.png")]
+
+
+# ---------------------------------------------------------------- scene 2
+E2 = 0.5          # scene 2: 1.5 mm on 3 mm, strain 50 % at load 1
+
+
+def case2_probe_figures():
+    """Force with the retardation proxies, and the extinction angle, of the central element
+    of the 9 × 15 run (probe.csv of the run record)."""
+    e, F = forces(RUN_9X15 / "forces.csv", E2)
+    pr = read_csv(RUN_9X15 / "snapshots" / "probe.csv")
+    ep = 100 * E2 * pr["load"]
+    outs = []
+    fig, ax = force_axes("scene 2, 9 × 15, 500 fibrils, energy rotation: force and retardation")
+    ax.plot(e, F, "k-o", ms=3, label="grip force")
+    ax2 = ax.twinx()
+    for k, st, lab in (("gamma", "-", "γ"), ("gamma_xx", "--", "γ_xx"), ("gamma_yy", ":", "γ_yy")):
+        ax2.plot(ep, pr[k], st, label=lab)
+    ax2.set_ylabel("retardation proxy (central element)")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    outs.append(save(fig, C2 / "case2_9x15_energy_force_retardation.png"))
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.plot(ep, pr["cos_phi"], "-o", ms=3, label="cos φ")
+    ax.plot(ep, pr["sin_phi"], "-s", ms=3, label="sin φ")
+    ax.axhline(0, color="0.5", lw=0.5)
+    ax.set_ylim(-1.08, 1.08)            # cos φ runs from 0 to -1 as the fibrils turn
+    ax.set_xlabel("grip strain (%)")
+    ax.set_ylabel("extinction angle components (central element)")
+    ax3 = ax.twinx()
+    ax3.plot(e, F, "k:", label="grip force")
+    ax3.set_ylabel("grip force (α units)")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax3.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="center left", fontsize=8)
+    ax.set_title("scene 2, 9 × 15, 500 fibrils, energy rotation: extinction angle", fontsize=10)
+    outs.append(save(fig, C2 / "case2_9x15_energy_extinction_angle.png"))
+    return outs
+
+
+def case2_drawings():
+    """Fig. 5 (deformed mesh with each element's micromesh) and Fig. 9-style close-ups at 50 %
+    from the snapshot kept in the 9 × 15 run record."""
+    from fe2_dolfinx.scenes import postprocess as pp
+    snap = RUN_9X15 / "snapshots" / "step_0028.npz"
+    title = "scene 2, 9 × 15, 500 fibrils, energy rotation:\ndeformed micromeshes at 50 %"
+    outs = [pp.plot_deformed_micromeshes(RUN_9X15, snap,
+                                         out=C2 / "case2_9x15_deformed_micromeshes_50pct.png",
+                                         title=title),
+            pp.plot_rve_closeups(RUN_9X15, snap, out=C2 / "case2_9x15_rve_closeups_50pct.png",
+                                 title="scene 2, 9 × 15: micromeshes at 50 % (grey: reference)")]
+    for o in outs:
+        print(Path(o).relative_to(REPO))
+    return outs
+
+
+def case2_mesh_check():
+    """6 × 10 against 9 × 15: the fine force log-interpolated at the coarse run's loads."""
+    c, f = read_csv(C2 / "forces_6x10_500f_energy.csv"), read_csv(RUN_9X15 / "forces.csv")
+    lc, Fc, lf, Ff = c["load"], c["right_Rx"], f["load"], f["right_Rx"]
+    inside = (lc >= lf[0]) & (lc <= lf[-1])
+    Ffi = log_interp(lc[inside], lf, Ff)
+    rel = Fc[inside] / Ffi - 1.0
+    exact = [bool(np.any(np.isclose(lf, x, rtol=0, atol=1e-9))) for x in lc[inside]]
+    with open(C2 / "case2_mesh_6x10_vs_9x15.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["strain", "F_6x10", "F_9x15", "change", "fine_interpolated"])
+        for x, a, b, r, ex in zip(lc[inside], Fc[inside], Ffi, rel, exact):
+            w.writerow([E2 * x, a, b, r, not ex])
+    print((C2 / "case2_mesh_6x10_vs_9x15.csv").relative_to(REPO))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.plot(100 * E2 * lf, Ff, "-o", ms=3, label="9 × 15 (540 RVEs)")
+    a1.plot(100 * E2 * lc, Fc, "--s", ms=3, label="6 × 10 (240 RVEs)")
+    a1.set_xlabel("grip strain (%)")
+    a1.set_ylabel("grip force (α units)")
+    a1.legend()
+    a1.set_title("scene 2, 500 fibrils, energy rotation", fontsize=10)
+    a2.plot(100 * E2 * lc[inside], 100 * rel, "-o", ms=3)
+    a2.axhline(0, color="k", lw=0.5)
+    a2.set_xlabel("grip strain (%)")
+    a2.set_ylabel("F(6 × 10) / F(9 × 15) − 1 (%)")
+    a2.set_title("mesh change", fontsize=10)
+    return [save(fig, C2 / "case2_mesh_6x10_vs_9x15.png")]
+
+
+def case2_models():
+    return [
+        curves("scene 2, 9 × 15, one 500-fibril micromesh: network against affine",
+               C2 / "case2_9x15_network_vs_affine_force.png",
+               [(RUN_9X15 / "forces.csv", E2, "network (energy rotation)", "k-o", {}),
+                (C2 / "forces_9x15_500f_affine.csv", E2, "affine model", "C3--s", {})],
+               log=True),
+        curves("scene 2, 3 × 5, K = 0.005: RVE size and rotation model",
+               C2 / "case2_3x5_size_rotation_force.png",
+               [(C2 / "forces_3x5_500f_energy.csv", E2, "500 fibrils, energy", "k-o", {}),
+                (C2 / "forces_3x5_850f_energy.csv", E2, "850 fibrils, energy", "C0-s", {}),
+                (C2 / "forces_3x5_500f_chord.csv", E2, "500 fibrils, chord (eq. 16)", "C3--^",
+                 {})]),
+    ]
+
+
+# ---------------------------------------------------------------- speed against error
+def speed_error_figures():
+    from fe2_dolfinx.scenes import postprocess as pp
+    with open(SE / "speed_error_60f_20pct_table.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    strains = [0.1, 0.2]
+
+    def num(r, k):
+        try:
+            return float(r[k])
+        except (TypeError, ValueError):
+            return float("nan")
+    table = [{"name": r["variant"], "cpu_s": num(r, "cpu_s"),
+              "F_err": [num(r, f"F_err@{p}%") for p in (10, 20)],
+              "F_spread": [num(r, f"F_spread@{p}%") for p in (10, 20)],
+              "phi_err": [num(r, "phi_err_deg@20%")],
+              "phi_spread": [num(r, "phi_spread_deg@20%")]} for r in rows]
+    out = pp.plot_cost_error(table, strains, SE / "speed_error_60f_20pct_cost_error.png", "dns",
+                             "the whole network (fe2 dns), 60 fibrils per averaging area")
+    print(out.relative_to(REPO))
+    return [out]
+
+
+# ---------------------------------------------------------------- scene 3
+E3 = 0.3          # scene 3: 3 mm on 10 mm, strain 30 % at load 1
+
+
+def case3_figures():
+    outs = [
+        curves("scene 3, 550 fibrils: the three samples at the paper's mesh (11 × 11)",
+               C3 / "case3_11x11_three_samples_force.png",
+               [(C3 / "forces_11x11_550f_normal.csv", E3, "normal", "k-o", {}),
+                (C3 / "forces_11x11_550f_wound.csv", E3, "wound", "r-o", {}),
+                (C3 / "forces_11x11_550f_mixed.csv", E3, "mixed (central 5 × 5 wound)", "C2-o",
+                 {})], log=True),
+        curves("scene 3, all-normal sample, 550 fibrils (seed 11): mesh",
+               C3 / "case3_normal_mesh_force.png",
+               [(C3 / "forces_11x11_550f_normal.csv", E3, "11 × 11", "k-o", {}),
+                (C3 / "forces_5x5_550f_normal.csv", E3, "5 × 5", "C4-.d", {}),
+                (C3 / "forces_3x3_550f_normal.csv", E3, "3 × 3", "C0--s", {})]),
+    ]
+    fig, axs = plt.subplots(1, 3, figsize=(13, 4.0), sharey=True)
+    for ax, s in zip(axs, ("normal", "wound", "mixed")):
+        items = [(f"forces_3x3_550f_{s}.csv", "550 fibrils, draw 1", "k-o"),
+                 (f"forces_3x3_550f_{s}_draw2.csv", "550 fibrils, draw 2", "C1--^"),
+                 (f"forces_3x3_270f_{s}.csv", "270 fibrils", "C2--v")]
+        if s == "mixed":
+            items.append(("forces_3x3_850f_mixed.csv", "850 fibrils", "C0-s"))
+        for name, lab, st in items:
+            e, F = forces(C3 / name, E3)
+            ax.semilogy(e[F > 0], F[F > 0], st, ms=3, label=lab)
+        ax.set_title(f"{s} sample, 3 × 3", fontsize=10)
+        ax.set_xlabel("grip strain (%)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    axs[0].set_ylabel("grip force (α units)")
+    fig.suptitle("scene 3 on 3 × 3: micromesh realisation and size", fontsize=10)
+    outs.append(save(fig, C3 / "case3_3x3_realisation_size_force.png"))
+    outs += ensemble_figures()
+    return outs
+
+
+def ensemble_figures():
+    """Bands (mean ± sd, light: min-max) of the 3-member ensembles of the three samples."""
+    with open(C3 / "ensemble_3x3_30f.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    series = {}
+    for r in rows:
+        series.setdefault((r["scene"], r["quantity"]), []).append(
+            [float(r[k]) for k in ("strain", "mean", "sd", "min", "max")])
+    outs = []
+    for quantity, name, log, ylabel in (("F", "case3_ensemble_3x3_30f_force.png", False,
+                                         "grip force (α units)"),
+                                        ("F_ratio", "case3_ensemble_3x3_30f_ratios.png", True,
+                                         "grip force ratio (member by member)")):
+        fig, ax = plt.subplots(figsize=(6.4, 4.4))
+        for k, ((scene, q), v) in enumerate(sorted(series.items())):
+            if q != quantity:
+                continue
+            v = np.array(sorted(v))
+            x = np.concatenate([[0.0], 100 * v[:, 0]]) if quantity == "F" else 100 * v[:, 0]
+            pad = (lambda a: np.concatenate([[0.0], a])) if quantity == "F" else (lambda a: a)
+            m, sd, lo, hi = (pad(v[:, j]) for j in (1, 2, 3, 4))
+            col = f"C{k % 10}"
+            ax.plot(x, m, "-o", ms=3, color=col, label=f"{scene} (mean of 3)")
+            ax.fill_between(x, m - sd, m + sd, color=col, alpha=0.25, lw=0)
+            ax.fill_between(x, lo, hi, color=col, alpha=0.1, lw=0)
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel("grip strain (%)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both" if log else "major")
+        ax.set_title("scene 3 on 3 × 3, 30-fibril micromeshes, 3 draws "
+                     "(band ± 1 sd, light: min-max)", fontsize=9)
+        outs.append(save(fig, C3 / name))
+    return outs
+
+
+# ---------------------------------------------------------------- the docs' references
+def referenced_figures() -> set:
+    """Every docs/figures/**.png that a page of docs/ or the README names."""
+    names = set()
+    for page in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]:
+        for m in re.finditer(r"(?:docs/)?figures/[\w./-]+?\.png", page.read_text()):
+            rel = m.group(0).removeprefix("docs/")
+            names.add(REPO / "docs" / rel)
+    return names
+
+
+MADE = [case1_figures, case2_probe_figures, case2_drawings, case2_mesh_check, case2_models,
+        speed_error_figures, case3_figures]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", action="append", default=[], metavar="NAME=DIR",
+                    help="a run folder for the drawings of FROM_RUNS (names: "
+                         + ", ".join(sorted({v[0] for v in FROM_RUNS.values()})) + ")")
+    ap.add_argument("--check", action="store_true",
+                    help="only check that every figure the docs name is accounted for")
+    a = ap.parse_args(argv)
+    runs = dict(r.split("=", 1) for r in a.run)
+    made = []
+    if not a.check:
+        for fn in MADE:
+            made += [Path(p) for p in fn()]
+        for fig, (name, rel, cmd) in FROM_RUNS.items():
+            if name in runs:
+                shutil.copyfile(Path(runs[name]) / rel, fig)
+                print(f"{fig.relative_to(REPO)}  (from {name} run folder)")
+            else:
+                print(f"{fig.relative_to(REPO)}  kept as committed (needs the {name} run "
+                      f"folder: {cmd}; --run {name}=DIR)")
+    else:
+        made = [FIG / p for p in EXPECTED]
+    known = set(made) | set(FROM_RUNS)
+    bad = []
+    for p in sorted(referenced_figures()):
+        if p not in known:
+            bad.append(f"{p.relative_to(REPO)}: named in the docs but made by nothing")
+        elif not p.is_file():
+            bad.append(f"{p.relative_to(REPO)}: missing")
+    on_disk = set(FIG.rglob("*.png"))
+    for p in sorted(on_disk - known):
+        bad.append(f"{p.relative_to(REPO)}: made by nothing here (delete it or add it)")
+    for b in bad:
+        print("make_figures:", b, file=sys.stderr)
+    return 1 if bad else 0
+
+
+# What MADE writes (for --check without drawing).
+EXPECTED = [
+    "case1/case1_r2_vs_size.png",
+    "case2/case2_9x15_energy_force_retardation.png",
+    "case2/case2_9x15_energy_extinction_angle.png",
+    "case2/case2_9x15_deformed_micromeshes_50pct.png",
+    "case2/case2_9x15_rve_closeups_50pct.png",
+    "case2/case2_mesh_6x10_vs_9x15.png",
+    "case2/case2_9x15_network_vs_affine_force.png",
+    "case2/case2_3x5_size_rotation_force.png",
+    "speed_error/speed_error_60f_20pct_cost_error.png",
+    "case3/case3_11x11_three_samples_force.png",
+    "case3/case3_normal_mesh_force.png",
+    "case3/case3_3x3_realisation_size_force.png",
+    "case3/case3_ensemble_3x3_30f_force.png",
+    "case3/case3_ensemble_3x3_30f_ratios.png",
+]
+
+if __name__ == "__main__":
+    sys.exit(main())
