@@ -3,7 +3,7 @@ side by side in one run (A/B interleaved), so that the ratio survives a noisy, s
 
 Usage::
 
-    python benchmarks/bench_warm_ab.py [--baseline 2267ee4] [--sizes 130 270 500]
+    python benchmarks/bench_warm_ab.py [--baseline COMMIT] [--sizes 130 270 500]
                                        [--rotations chord energy] [--points 100] [--repeats 3]
                                        [--scene2]
 
@@ -82,7 +82,7 @@ def run_child(src: Path, args) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--baseline", default="2267ee4", help="baseline commit (default: session-1 end)")
+    ap.add_argument("--baseline", default="2267ee4", help="baseline commit, compared with the working tree (default: 2267ee4)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[130, 270, 500])
     ap.add_argument("--rotations", nargs="+", default=["chord", "energy"])
     ap.add_argument("--points", type=int, default=100)
