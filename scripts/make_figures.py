@@ -155,7 +155,7 @@ def case2_probe_figures():
     ax2.set_ylabel("retardation proxy (central element)")
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    ax.legend(h1 + h2, l1 + l2, loc="upper center", fontsize=8)
     outs.append(save(fig, C2 / "case2_9x15_energy_force_retardation.png"))
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
