@@ -1126,7 +1126,7 @@ def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
 
 def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
-                    max_iter: int = 300) -> EquilibriumResult:
+                    max_iter: int = 300, start: dict | None = None) -> EquilibriumResult:
     """Newton minimisation of the network energy (energy-based models only), for many RVEs.
 
     :func:`solve_equilibrium` drives the residual to zero and accepts steps that reduce its
@@ -1143,7 +1143,8 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     definite), e.g. the buckled state after a snap-through.
 
     Args:
-        as :func:`solve_equilibrium`; ``max_iter``: Newton iterations.
+        as :func:`solve_equilibrium`; ``max_iter``: Newton iterations; ``start``: the evaluation
+        at ``x_init`` with the stiffness, where the caller has made it (see :func:`_descend`).
 
     Returns:
         EquilibriumResult (never raises for a hard point).
@@ -1154,12 +1155,12 @@ def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     if mech.topo.rotation == "chord":
         raise InputError("minimize_energy: the chord model (paper eq. 16) has no energy; "
                          "use solve_equilibrium or solve_stabilized")
-    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "energy")
+    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "energy", start)
 
 
 def solve_stabilized(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                      opts: NewtonOptions = NewtonOptions(), theta_ref=None,
-                     max_iter: int = 300) -> EquilibriumResult:
+                     max_iter: int = 300, start: dict | None = None) -> EquilibriumResult:
     """Stabilised Newton for any model, the non-conservative chord model (eq. 16) included.
 
     The step is that of :func:`minimize_energy`, ``(K_ii + μ k I) d = −g`` with the smallest
@@ -1173,14 +1174,17 @@ def solve_stabilized(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     residuals on its way off an unstable state: with a monotone test the chord model stalled on
     scene 1's networks at 2-5 % strip-biaxial extension, measured); otherwise halved.
 
-    Args, returns: as :func:`solve_equilibrium`; ``max_iter``: iterations.
+    Args, returns: as :func:`solve_equilibrium`; ``max_iter``: iterations; ``start``: as in
+    :func:`minimize_energy`.
     """
-    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "residual")
+    return _descend(mech, x_init, cap, opts, theta_ref, max_iter, "residual", start)
 
 
-def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept) -> EquilibriumResult:
+def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -> EquilibriumResult:
     """The loop of :func:`minimize_energy` (``accept="energy"``: an Armijo test on the energy
-    change) and :func:`solve_stabilized` (``"residual"``: the non-monotone residual test)."""
+    change) and :func:`solve_stabilized` (``"residual"``: the non-monotone residual test).
+    ``start``: the caller's :meth:`NetworkMechanics.evaluate` at ``x_init`` with ``need_K``
+    and ``theta_ref`` (saves that evaluation); its arrays are taken over, not copied."""
     t0 = time.perf_counter()
     topo = mech.topo
     n = x_init.shape[0]
@@ -1194,7 +1198,8 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept) -> Equilibriu
     capsel = (lambda idx: None) if capa is None else (lambda idx: capa[idx])
     nt = len(topo.triples)
     thr = np.broadcast_to(topo.theta0, (n, nt)).copy() if theta_ref is None else np.array(theta_ref, float)
-    ev = mech.evaluate(xf.reshape(n, -1, 2), capa, need_K=True, theta_ref=thr)
+    ev = start if start is not None else mech.evaluate(xf.reshape(n, -1, 2), capa,
+                                                       need_K=True, theta_ref=thr)
     g, Kl, T = ev["g"], ev["K"], ev["T"]
     thr = ev["theta"]
     res = _residual_norm(mech, g, T)

@@ -292,9 +292,13 @@ class NetworkRVE:
 
     def _positions(self, F, H, Yp):
         """Affine-plus-bilinear map of reference points Yp (k, 2) for all points: (n, k, 2)."""
-        x = CENTER + np.einsum("pij,bj->pbi", F, Yp)
+        n = F.shape[0]
+        # as matrix products (x_i = C_i + F_ij Y_j + ½ l H_ijk Y_j Y_k): a three-operand einsum
+        # costs 0.3 ms per 500-fibril point, measured
+        x = CENTER + np.matmul(Yp, np.swapaxes(F, 1, 2))
         if H is not None:
-            x = x + 0.5 * self.averaging_length * np.einsum("pijk,bj,bk->pbi", H, Yp, Yp)
+            YY = (Yp[:, :, None] * Yp[:, None, :]).reshape(len(Yp), 4)
+            x += (0.5 * self.averaging_length) * np.matmul(YY, np.swapaxes(H.reshape(n, 2, 4), 1, 2))
         return x
 
     def _caps(self, F):
@@ -437,8 +441,9 @@ class NetworkRVE:
             dx = np.einsum("pfm,pm->pf", Ys, dth[:, :m])
             if H is not None and m == 4:    # H modes: affine (see predictor_H)
                 dH = dth[:, 4:].reshape(-1, 2, 2, 2)
-                dx += 0.5 * self.averaging_length * np.einsum(
-                    "pijk,bj,bk->pbi", dH, self.Y_f, self.Y_f).reshape(len(dx), -1)
+                YY = (self.Y_f[:, :, None] * self.Y_f[:, None, :]).reshape(len(self.Y_f), 4)
+                dx += (0.5 * self.averaging_length) * np.matmul(
+                    YY, np.swapaxes(dH.reshape(-1, 2, 4), 1, 2)).reshape(len(dx), -1)
             dx[~np.isfinite(dx)] = 0.0
             Fo = np.eye(2) + state["theta"][idx][has_Y, :4].reshape(-1, 2, 2)
             move = np.max(np.abs(np.einsum("pij,bj->pbi", Fi[has_Y] - Fo, self.Y_b)), axis=(1, 2))
@@ -457,13 +462,14 @@ class NetworkRVE:
         g = self.mech.evaluate(x, cap, need_K=False, theta_ref=theta_ref)["g"]
         return np.all(np.isfinite(g), axis=1)
 
-    def _descent(self, x, cap, theta_ref, max_iter=None):
+    def _descent(self, x, cap, theta_ref, max_iter=None, start=None):
         """The model's descent solve: energy minimisation for energy-based rotations,
-        the stabilised Newton (:func:`~.equilibrium.solve_stabilized`) for the chord model."""
+        the stabilised Newton (:func:`~.equilibrium.solve_stabilized`) for the chord model
+        (``start``: the evaluation at ``x`` with its stiffness, where already made)."""
         f = (solve_stabilized if self.rotation == "chord" or self.solver == "stabilized"
              else minimize_energy)
         return f(self.mech, x, cap, self.newton, theta_ref=theta_ref,
-                 max_iter=self.newton.max_iter if max_iter is None else max_iter)
+                 max_iter=self.newton.max_iter if max_iter is None else max_iter, start=start)
 
     def _solve(self, F, H, theta, cap, state):
         """Equilibrium at (F, H) for all points, with fall-backs for the points that fail:
@@ -480,10 +486,16 @@ class NetworkRVE:
             # a predicted start that is invalid (a segment moved past its angular neighbour:
             # NaN forces; 22 of 25 points at a late scene-3 step) is replaced by the mapped
             # guess; the descent cannot repair an invalid start
-            bad = np.flatnonzero(~self._valid_start(x0, cap, angles))
+            # (the check's evaluation, with the stiffness, is the descent's first one)
+            ev0 = self.mech.evaluate(x0, cap, need_K=True, theta_ref=angles)
+            bad = np.flatnonzero(~np.all(np.isfinite(ev0["g"]), axis=1))
             if len(bad):
                 x0[bad] = self._initial_guess(F, H, theta, state, bad, predictor=False)
-            eq = self._descent(x0, cap, angles)
+                evb = self.mech.evaluate(x0[bad], None if cap is None else cap[bad],
+                                         need_K=True, theta_ref=angles[bad])
+                for k in ("g", "K", "T", "theta", "valid"):
+                    ev0[k][bad] = evb[k]
+            eq = self._descent(x0, cap, angles, start=ev0)
         else:
             eq = solve_equilibrium(self.mech, x0, cap, self.newton, theta_ref=angles)
         del x0
