@@ -154,7 +154,7 @@ def plot_extinction(run_dir, out=None, title=None):
         ax.plot(e, pr["sin_phi"], "-s", ms=3, label="sin φ")
     ax.set_xlabel("grip strain (%)")
     ax.set_ylabel("extinction angle components (central element)")
-    ax.set_ylim(-0.05, 1.05)
+    ax.set_ylim(-1.08, 1.08)       # cos φ runs from 1 to −1 as the fibrils turn past 90°
     ax2 = ax.twinx()
     ax2.plot(100 * f["strain"], f["F"], "k:", label="grip force")
     ax2.set_ylabel("grip force (α units)")
