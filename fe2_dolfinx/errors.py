@@ -20,10 +20,6 @@ class SceneError(InputError):
     """A scene file with an unknown key or a bad value."""
 
 
-class MicroFailure(FE2Error):
-    """A micro model failed at one or more points (raised only outside PETSc callbacks)."""
-
-
 class LoadStepError(FE2Error):
     """The load-step cut-back budget is spent; the last converged state was written."""
 

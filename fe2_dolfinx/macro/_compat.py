@@ -94,20 +94,21 @@ def residual_support_factor(V, nq: int, comm) -> float:
     return float(n_v * nq * max_cells_per_dof(V, comm))
 
 
-def form(expr, jit_params: dict | None = None):
-    """Compile a UFL form. Collective (rank 0 compiles, the others wait).
+def form(expr):
+    """Compile a UFL form (default JIT options). Collective (rank 0 compiles, the others wait).
 
-    0.9: ``fem.form(expr, jit_options=...)``.
+    0.9: ``fem.form(expr)`` (options there: ``jit_options=...``).
     """
-    return fem.form(expr, jit_params=jit_params or {})
+    return fem.form(expr)
 
 
-def expression(expr, points: np.ndarray, jit_params: dict | None = None):
-    """A compiled expression evaluated at reference ``points``. Collective (JIT).
+def expression(expr, points: np.ndarray):
+    """A compiled expression evaluated at reference ``points`` (default JIT options).
+    Collective (JIT).
 
-    0.9: ``fem.Expression(expr, X, jit_options=...)``.
+    0.9: ``fem.Expression(expr, X)`` (options there: ``jit_options=...``).
     """
-    return fem.Expression(expr, points, jit_params=jit_params or {})
+    return fem.Expression(expr, points)
 
 
 def eval_expression(expr, msh, cells: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

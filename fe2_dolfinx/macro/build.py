@@ -162,7 +162,7 @@ class FE2Setup:
 def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = False,
               use_H: bool = False, quadrature_degree: int = 2, snes_options: dict | None = None,
               load_path: LoadPath = LoadPath(), prefix: str = "fe2_",
-              warm_start: str = "latest", jit_params: dict | None = None,
+              warm_start: str = "latest",
               q_tangent: bool = True, work: WorkOptions | None = None) -> FE2Setup:
     """Wire an FE² run. Collective (every rank calls it with the same arguments apart from
     rank-local cell lists).
@@ -211,6 +211,6 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
             regs.append(Region(name, model, points_of_cells(rule, cells)))
     coupler = Coupler(u, rule, regs, msh.comm, use_Q=use_Q, use_H=use_H,
                       warm_start=warm_start, timings=timings, work=work)
-    problem = MacroProblem(V, u, coupler, grips, jit_params, q_tangent)
+    problem = MacroProblem(V, u, coupler, grips, q_tangent)
     solver = MacroSolver(problem, load_path, snes_options, prefix)
     return FE2Setup(msh, V, u, rule, coupler, problem, solver)

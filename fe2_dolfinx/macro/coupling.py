@@ -9,10 +9,11 @@ Life cycle of the micro state (per region):
   deterministic and independent of the rank count (a point's sequence of starts depends only on
   the global sequence of macro iterates).
 * the memo: the last evaluation (F, H, responses). Residual and Jacobian at the same iterate
-  share it. By default (``eager_tangent``) every evaluation also computes the tangent, so the
-  Jacobian call is a memo hit; otherwise a Jacobian call whose memo lacks the tangent
-  re-evaluates from the memo's trial state with ``want.tangent=True`` (a network RVE then
-  converges in 0-1 iterations and factorises again).
+  share it: every evaluation computes the tangent too, so the Jacobian call is a memo hit (a
+  network RVE gets its tangent from the Newton factorisation it already has, by refinement,
+  where a separate Jacobian call at the same iterate would factorise every point again: about
+  a third of the micro time; it costs the tangents of the last residual of a step and of
+  rejected line-search trials).
 
 Work (:class:`WorkOptions`, scene table ``[work]``, ``docs/theory.md`` §11): a point whose
 kinematics moved little since its last solve may take that solve linearised (``reuse``, under
@@ -161,7 +162,6 @@ class _Memo:
     F: np.ndarray
     H: np.ndarray | None
     responses: list
-    tangent: bool
     ok: bool
     approx: list = field(default_factory=list)   # per region: rows linearised (reused / shared)
     bound: float = 0.0                            # residual bound B (global)
@@ -199,11 +199,6 @@ class Coupler:
         use_H: pass H = grad grad u (the element's bilinear mode for Q1) to the models.
         warm_start: ``"latest"`` or ``"committed"`` (see module docstring).
         timings: shared :class:`Timings` (a new one if None).
-        eager_tangent: ask for the tangent with every residual evaluation (default). A network
-            RVE then gets its tangent from the Newton factorisation it already has (by
-            refinement), while a separate Jacobian call at the same iterate would factorise
-            every point again (about a third of the micro time before). Costs the tangents of
-            the last residual of a step and of rejected line-search trials.
         work: reuse, sharing and balancing (:class:`WorkOptions`).
 
     Collective: construction (creates Functions and Expressions).
@@ -211,7 +206,7 @@ class Coupler:
 
     def __init__(self, u, rule: QuadratureRule, regions: list[Region], comm, *, use_Q: bool,
                  use_H: bool, warm_start: str = "latest", timings: Timings | None = None,
-                 eager_tangent: bool = True, work: WorkOptions | None = None):
+                 work: WorkOptions | None = None):
         if warm_start not in ("latest", "committed"):
             raise ValueError(f"warm_start: expected 'latest' or 'committed', got {warm_start!r}")
         self.work = work or WorkOptions()
@@ -223,7 +218,6 @@ class Coupler:
         self.regions = regions
         self.use_Q, self.use_H, self.warm_start = bool(use_Q), bool(use_H), warm_start
         self.timings = timings or Timings()
-        self.eager_tangent = bool(eager_tangent)
         self.stats = MicroStats()
         cover = np.zeros(rule.n_own, dtype=int)
         for r in regions:
@@ -304,11 +298,11 @@ class Coupler:
         return F, H
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self, tangent: bool, exact: bool = False) -> bool:
-        """Make the fields current for the present ``u``.
+    def evaluate(self, exact: bool = False) -> bool:
+        """Make the fields current for the present ``u``: P, Q and their tangents (every
+        evaluation computes the tangents; see the module docstring).
 
         Args:
-            tangent: also fill the tangent fields.
             exact: solve every point that the last evaluation at this iterate linearised
                 (reused or shared within the error budget), and linearise none now.
 
@@ -325,22 +319,21 @@ class Coupler:
         """
         with self.timings("other"):
             F, H = self.kinematics()
-        tangent = tangent or self.eager_tangent
         m = self._memo
         same = (m is not None and np.array_equal(F, m.F)
                 and (H is None or np.array_equal(H, m.H)))
-        hit = same and (m.tangent or not tangent) and not (exact and m.approximated)
+        hit = same and not (exact and m.approximated)
         if self.comm.allreduce(int(not hit)) == 0:     # all ranks or none skip the collectives
             return m.ok
-        want = Want(tangent=tangent, Q=self.use_Q, extras=False)
+        # not a hit at the same iterate: exact, and the memo holds linearised rows
+        want = Want(tangent=True, Q=self.use_Q, extras=False)
         self.stats.evaluations += 1
         budget = 0.0 if exact else self._budget
         c_max = 0.0 if exact else self._c_max
         with together(self.comm, "micro work plan"), self.timings("other"):
             theta = scaled_kinematics(F, H, self.ell)
-            upgrade = same and tangent and not m.tangent     # the memo lacks the tangent
-            jobs = [self._job(k, F, H, theta, m if same else None, exact, upgrade, budget,
-                              c_max) for k in range(len(self.regions))]
+            jobs = [self._job(k, F, H, theta, m if same else None, budget, c_max)
+                    for k in range(len(self.regions))]
         self._jobs_now = [j for j, _ in jobs]
         results = self._solve(self._jobs_now, want, c_max)
         self._jobs_now = None
@@ -357,36 +350,29 @@ class Coupler:
         self.stats.bound = bound
         with self.timings("other"):
             ok = all(bool(np.all(resp.converged)) for resp in responses)
-            self._fill(responses, tangent)
+            self._fill(responses)
         with self.timings("communication"):
             for f in self.fields.values():
                 f.x.scatter_forward()
-        # every row has its tangent now when asked: kept rows only where the memo had them
-        self._memo = _Memo(F, H, responses, tangent, ok, approx, bound, approximated)
+        self._memo = _Memo(F, H, responses, ok, approx, bound, approximated)
         with self.timings("other"):
             release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
         return ok
 
-    def _job(self, k, F, H, theta, memo, exact, upgrade, budget, c_max):
+    def _job(self, k, F, H, theta, memo, budget, c_max):
         """Region k's points to solve now (a :class:`~.workplan.Job`), and which rows are kept
-        from the memo or linearised from their own record (``keep``, ``predict``). Local."""
+        from the memo or linearised from their own record (``keep``, ``predict``). ``memo``:
+        the last evaluation, at this same iterate, asked to be exact (None: a new iterate).
+        Local."""
         r, mem = self.regions[k], self.memory[k]
         P = r.points
         n = len(P)
         keep = np.zeros(n, bool)
         predict = np.zeros(n, bool)
-        if memo is not None:          # the same iterate again
-            if exact and not upgrade:     # solve what was linearised, keep the rest
-                solve = memo.approx[k].copy()
-                keep = ~solve
-                start = r.start
-            elif exact:                   # ... and the tangent is wanted: solve everything
-                solve = np.ones(n, bool)
-                start = r.start
-            else:                     # the tangent is wanted now: solve what lacks it; the
-                predict = memo.approx[k].copy()   # reused rows are linearised again (same θ)
-                solve = ~predict
-                start = memo.responses[k].state
+        if memo is not None:          # the same iterate, exact: solve what was linearised,
+            solve = memo.approx[k].copy()     # keep the rest
+            keep = ~solve
+            start = r.start
         else:
             if budget > 0 and n:
                 e, _ = mem.estimate(theta[P])
@@ -553,12 +539,11 @@ class Coupler:
             approx_all.append(approx)
         return responses, approx_all, local
 
-    def _fill(self, responses: list, tangent: bool) -> None:
+    def _fill(self, responses: list) -> None:
         n = self.rule.n_own
         buf = {}
         names = ["P"] + (["Q"] if self.use_Q else [])
-        if tangent:
-            names += [k for k in self.fields if k.startswith("d")]
+        names += [k for k in self.fields if k.startswith("d")]
         for name in names:
             size = self.fields[name].function_space.dofmap.index_map_bs
             arr = np.zeros((n, size))
@@ -587,7 +572,7 @@ class Coupler:
     # ------------------------------------------------------------------ life cycle
     def commit(self) -> None:
         """Make the memo's trial states the committed states (after SNES converged at ``u``)."""
-        self.evaluate(tangent=False)       # memo hit when u is the last evaluated iterate
+        self.evaluate()                    # memo hit when u is the last evaluated iterate
         unstable = 0
         for r, resp, mem in zip(self.regions, self._memo.responses, self.memory):
             r.committed = resp.state
@@ -625,7 +610,7 @@ class Coupler:
         models provide them, ``Q`` and each extras key (NaN at points of models without it).
         Collective (:meth:`evaluate`, and raising together when extras are evaluated).
         """
-        self.evaluate(tangent=False)
+        self.evaluate()
         m = self._memo
         n = self.rule.n_own
         out = {"F": m.F, "P": np.zeros((n, 2, 2))}

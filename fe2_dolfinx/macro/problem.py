@@ -53,18 +53,17 @@ class GripProblem:
         grips: the displacement-controlled boundary parts.
         comm: the mesh communicator.
         timings: per-rank stage timers.
-        jit_params: passed to the form compiler.
 
     Collective: :meth:`_setup` (forms, Functions, BC dof location).
     """
 
-    def _setup(self, V, u, grips, comm, timings, jit_params=None):
+    def _setup(self, V, u, grips, comm, timings):
         self.V, self.u, self.comm, self.timings = V, u, comm, timings
         msh = V.mesh
         fdim = msh.topology.dim - 1
         v = ufl.TestFunction(V)
-        self.L = _compat.form(self.R_ufl, jit_params)
-        self.a = _compat.form(self.K_ufl, jit_params)
+        self.L = _compat.form(self.R_ufl)
+        self.a = _compat.form(self.K_ufl)
         self.grips = grips
         self.bcs, self._bc_consts = [], []
         self._w, self._dofs = {}, {}
@@ -83,7 +82,7 @@ class GripProblem:
                 self.bcs.append(fem.dirichletbc(const, dofs, V.sub(c)))
                 self._bc_consts.append((const, float(val)))
         # one compiled action form per grip component (same signature: one JIT module)
-        self._R_forms = {key: _compat.form(ufl.replace(self.R_ufl, {v: w}), jit_params)
+        self._R_forms = {key: _compat.form(ufl.replace(self.R_ufl, {v: w}))
                          for key, w in self._w.items()}
         self.b = fpetsc.create_vector(self.L)
         self.A = fpetsc.create_matrix(self.a)
@@ -241,24 +240,22 @@ class MacroProblem(GripProblem):
         u: displacement Function on V.
         coupler: the micro coupling (owns the quadrature fields).
         grips: the displacement-controlled boundary parts.
-        jit_params: passed to the form compiler.
         q_tangent: include Q's tangent in the Jacobian (False only for convergence studies).
 
     Collective: construction.
     """
 
-    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], jit_params: dict | None = None,
-                 q_tangent: bool = True):
+    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], q_tangent: bool = True):
         self.coupler = coupler
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.R_ufl = residual_form(u, v, coupler.fields, coupler.rule)
         self.K_ufl = jacobian_form(du, v, coupler.fields, coupler.rule, q_tangent)
-        self._setup(V, u, grips, coupler.comm, coupler.timings, jit_params)
+        self._setup(V, u, grips, coupler.comm, coupler.timings)
 
     _exact = False
 
     def update(self, tangent: bool) -> bool:
-        return self.coupler.evaluate(tangent=tangent, exact=self._exact)
+        return self.coupler.evaluate(exact=self._exact)     # tangents always (coupling.py)
 
     def invalidate(self) -> None:
         self.coupler.invalidate()

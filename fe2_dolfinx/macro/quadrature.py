@@ -81,10 +81,6 @@ class QuadratureRule:
         return f.x.array[: self.n_own * bs].reshape(self.n_own, bs)
 
     # ------------------------------------------------------------------ point geometry
-    def cell_of_point(self) -> np.ndarray:
-        """(n_own,) owned local cell index of each owned point."""
-        return np.repeat(self.owned_cells, self.nq)
-
     def coordinates(self) -> np.ndarray:
         """(n_own, 2) reference-configuration coordinates of the owned Gauss points.
 

@@ -31,7 +31,7 @@ class NeoHookeanUFLProblem(GripProblem):
     """
 
     def __init__(self, V, u, grips: list[Grip], rule: QuadratureRule, mu: float, lam: float,
-                 q0=None, comm=None, timings: Timings | None = None, jit_params=None):
+                 q0=None, comm=None, timings: Timings | None = None):
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         msh = V.mesh
         F = ufl.Identity(2) + ufl.grad(u)
@@ -43,8 +43,7 @@ class NeoHookeanUFLProblem(GripProblem):
             R += ufl.dot(fem.Constant(msh, tuple(float(c) for c in q0)), v) * rule.dx
         self.R_ufl = R
         self.K_ufl = ufl.derivative(R, u, du)
-        self._setup(V, u, grips, comm if comm is not None else msh.comm, timings or Timings(),
-                    jit_params)
+        self._setup(V, u, grips, comm if comm is not None else msh.comm, timings or Timings())
 
     def update(self, tangent: bool) -> bool:
         return True

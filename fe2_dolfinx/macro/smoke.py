@@ -1,4 +1,4 @@
-"""A small dolfinx solve, used as the placeholder main job and as a check of the stack.
+"""A small dolfinx solve with a known answer: a check of the stack (``tests/macro/test_smoke_dolfinx.py``).
 
 A patch test for finite-strain hyperelasticity (compressible neo-Hooke, plane strain) on a
 mesh of *distorted* bilinear quadrilaterals of the unit square:
@@ -15,12 +15,11 @@ Strain energy (per reference area): ``psi = mu/2 (tr C - 2) - mu ln J + lmbda/2 
 ``P = mu (F - F^-T) + lmbda ln(J) F^-T``. Units are arbitrary but consistent (mu, lmbda in
 force per length for this 2-D membrane; the reaction in force).
 
-Run: ``python -m fe2_dolfinx.macro.smoke [--out out/smoke] [-n 4]`` (serial or under mpirun).
-Writes ``smoke.xdmf`` (mesh and displacement) and ``smoke.json`` (the numbers) to ``--out``.
+:func:`solve_patch_test` runs serially or under mpirun; with ``outdir`` it writes ``smoke.xdmf``
+(mesh and displacement) and ``smoke.json`` (the numbers) there.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -31,7 +30,7 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
-__all__ = ["exact_uniaxial", "solve_patch_test", "SmokeResult", "main"]
+__all__ = ["exact_uniaxial", "solve_patch_test", "SmokeResult"]
 
 
 def exact_uniaxial(stretch: float, mu: float, lmbda: float) -> tuple[float, float, float]:
@@ -71,8 +70,7 @@ class SmokeResult:
 
 
 def solve_patch_test(comm=None, n: int = 4, stretch: float = 0.2, mu: float = 1.0,
-                     lmbda: float = 2.0, outdir: str | Path | None = None,
-                     solver: str = "mumps") -> SmokeResult:
+                     lmbda: float = 2.0, outdir: str | Path | None = None) -> SmokeResult:
     """Solve the neo-Hooke patch test on an ``n x n`` distorted quad mesh. Collective.
 
     Args:
@@ -81,7 +79,9 @@ def solve_patch_test(comm=None, n: int = 4, stretch: float = 0.2, mu: float = 1.
         stretch: axial engineering strain imposed at the top edge.
         mu, lmbda: Lamé parameters of the plane-strain neo-Hooke law.
         outdir: where to write ``smoke.xdmf`` and ``smoke.json`` (nothing written if None).
-        solver: PETSc direct solver type for the Newton linear systems.
+
+    The Newton linear systems are solved by MUMPS (LU); the PETSc options are removed from
+    the options database after use.
     """
     import numpy as np
     import ufl
@@ -143,12 +143,19 @@ def solve_patch_test(comm=None, n: int = 4, stretch: float = 0.2, mu: float = 1.
     newton.max_it = 25
     ksp = newton.krylov_solver
     opts = PETSc.Options()
-    prefix = ksp.getOptionsPrefix() or ""
-    opts[f"{prefix}ksp_type"] = "preonly"
-    opts[f"{prefix}pc_type"] = "lu"
-    opts[f"{prefix}pc_factor_mat_solver_type"] = solver
+    prefix = ksp.getOptionsPrefix()
+    if not prefix:               # never into PETSc's global options (every solver object)
+        prefix = "smoke_"
+        ksp.setOptionsPrefix(prefix)
+    ksp_opts = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+    for key, value in ksp_opts.items():
+        opts[prefix + key] = value
     ksp.setFromOptions()
-    iterations, converged = newton.solve(u)
+    try:
+        iterations, converged = newton.solve(u)     # the factorisation reads them here
+    finally:
+        for key in ksp_opts:
+            opts.delValue(prefix + key)
     u.x.scatter_forward()
 
     # Reaction: the residual acting on w = 1 at the top y-dofs (exact and consistent).
@@ -181,38 +188,3 @@ def solve_patch_test(comm=None, n: int = 4, stretch: float = 0.2, mu: float = 1.
         if comm.rank == 0:
             (out / "smoke.json").write_text(json.dumps(asdict(result), indent=2) + "\n")
     return result
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m fe2_dolfinx.macro.smoke",
-        description="Neo-Hooke patch test on distorted quads: a small dolfinx solve with a known answer.",
-    )
-    parser.add_argument("--out", default="out/smoke", help="output folder (default: out/smoke)")
-    parser.add_argument("-n", type=int, default=4, help="cells per side (default 4)")
-    parser.add_argument("--stretch", type=float, default=0.2, help="axial strain (default 0.2)")
-    parser.add_argument("--solver", default="mumps", help="PETSc direct solver (default mumps)")
-    args = parser.parse_args(argv)
-    if args.n < 2:
-        parser.error("-n must be at least 2")
-
-    from .._logging import mpi_rank, setup_logging
-
-    setup_logging()
-    res = solve_patch_test(n=args.n, stretch=args.stretch, outdir=args.out, solver=args.solver)
-    # Newton stops at |R| <= 1e-12; the displacement error is then O(1e-12) times the inverse
-    # stiffness (order 1 here), so 1e-9 leaves three orders of margin over round-off.
-    rel = abs(res.reaction_y - res.reaction_y_exact) / abs(res.reaction_y_exact)
-    ok = res.converged and rel < 1e-9 and res.max_error_u < 1e-9
-    if mpi_rank() == 0:
-        print(f"smoke: neo-Hooke patch test, {res.n}x{res.n} distorted quads, {res.ranks} rank(s), "
-              f"{res.newton_iterations} Newton iterations, {res.seconds:.2f} s")
-        print(f"smoke: reaction R_y = {res.reaction_y:.12f}  exact {res.reaction_y_exact:.12f}  "
-              f"rel. error {rel:.1e}  max|u - u_exact| = {res.max_error_u:.1e}  "
-              f"-> {'OK' if ok else 'FAILED'}")
-        print(f"smoke: wrote {Path(args.out) / 'smoke.xdmf'} and {Path(args.out) / 'smoke.json'}")
-    return 0 if ok else 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -59,11 +59,6 @@ class AffineNetwork:
     def initial_state(self, n_points: int) -> ArrayState:
         return ArrayState(int(n_points), {})
 
-    def segment_stretches(self, F: np.ndarray) -> np.ndarray:
-        """(n, m) affine stretches of all segments."""
-        d = np.einsum("pij,mj->pmi", F, self.D)
-        return np.linalg.norm(d, axis=2) / self.L0
-
     def evaluate(self, kin: Kinematics, state: ArrayState, want: Want = Want()) -> MicroResponse:
         t0 = time.perf_counter()
         F = kin.F

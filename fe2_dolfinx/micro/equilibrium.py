@@ -264,11 +264,6 @@ class NetworkTopology:
         A = sp.csr_matrix((vals.ravel(), indices, indptr), shape=(n * nr, n * nc))
         return A.tocsc() if fmt == "csc" else A
 
-    @property
-    def nbytes_pattern(self) -> int:
-        return int(sum(b["S"].data.nbytes + b["S"].indices.nbytes + b["S"].indptr.nbytes
-                       for b in self.blocks.values()) + self.S_vec.data.nbytes * 3)
-
 
 def _energy_pair(a, b, aa, bb, gth, Me, dMe, need_K):
     """Force and stiffness of angular pairs whose moment ``Me(θ)`` comes from an energy.

@@ -50,8 +50,6 @@ class Want:
     extras: bool = False
 
 
-STRESS_ONLY = Want(tangent=False, Q=False, extras=False)
-
 
 @dataclass(frozen=True)
 class Kinematics:

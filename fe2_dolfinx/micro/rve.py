@@ -42,8 +42,10 @@ log = logging.getLogger(__name__)
 __all__ = ["NetworkRVE", "drive_modes", "macro_stretch"]
 
 CENTER = np.array([0.5, 0.5])
-#: storage type of the predictor sensitivities, and the largest magnitude kept (RVE lengths per
-#: unit drive; larger means a (nearly) singular network, where the predictor is useless)
+#: storage type of the predictor sensitivities dx_free/dθ kept in the state (float16: they only
+#: seed Newton, so 3 significant digits are plenty; float64 gives the same predictor residual,
+#: measured), and the largest magnitude kept (RVE lengths per unit drive; larger means a
+#: (nearly) singular network, where the predictor is useless)
 Y_DTYPE = np.float16
 Y_MAX = 6e4
 #: default points per batch of each backend (see ``NetworkRVE.batch_size``)
@@ -150,9 +152,6 @@ class NetworkRVE:
         averaging_length: l, the side of the material averaging area in macro length units.
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
-        store_sensitivities: keep dx_free/dθ in the state for the first-order predictor, in
-            float16 (``Y_DTYPE``): it only seeds Newton, so 3 significant digits are plenty
-            (float64 sensitivities give the same predictor residual, measured).
         predictor_H: once the RVE is driven by H, keep the eight H columns of dx_free/dθ too
             (default; without H only the four F columns are kept). False keeps the four F
             columns only (a third of the state) and moves the free nodes affinely with a
@@ -212,7 +211,6 @@ class NetworkRVE:
     cap_offset: float = 0.05
     averaging_length: float = 1.0
     newton: NewtonOptions = field(default_factory=NewtonOptions)
-    store_sensitivities: bool = True
     predictor_H: bool = True
     q_form: str = "objective"
     max_substeps: int = 8
@@ -261,8 +259,7 @@ class NetworkRVE:
         arrays = dict(x=x0, theta=np.zeros((n_points, 12)), has_Y=np.zeros(n_points, bool),
                       angles_degenerate=np.broadcast_to(self.topo.theta0[deg],
                                                         (n_points, int(deg.sum()))).copy())
-        if self.store_sensitivities:
-            arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)   # grows to 12 with H
+        arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)   # grows to 12 with H
         return ArrayState(n_points, arrays)
 
     def state_angles(self, state) -> np.ndarray:
@@ -430,7 +427,7 @@ class NetworkRVE:
             return x
         xf = state["x"][idx].copy()
         has_Y = state["has_Y"][idx]
-        if self.store_sensitivities and np.any(has_Y):
+        if np.any(has_Y):
             dth = theta[idx][has_Y] - state["theta"][idx][has_Y]
             Ys = state["Y"][idx][has_Y].astype(float)
             m = Ys.shape[2]
@@ -688,13 +685,12 @@ class NetworkRVE:
         eq = self._solve(F, H, theta, cap, state)
         x = eq.x
         t_eq = time.perf_counter() - t0
-        # forces and (optionally) condensed sensitivities
-        M = dcap = None
-        if want.tangent or self.store_sensitivities:
-            M = drive_modes(self.Y_b, l, with_H)
-            if cap is not None and dcap_dF is not None:
-                dcap = np.zeros((n, M.shape[1]))
-                dcap[:, :4] = dcap_dF.reshape(n, 4)
+        # forces and condensed sensitivities (the tangent, and the predictor's dx_free/dθ)
+        dcap = None
+        M = drive_modes(self.Y_b, l, with_H)
+        if cap is not None and dcap_dF is not None:
+            dcap = np.zeros((n, M.shape[1]))
+            dcap[:, :4] = dcap_dF.reshape(n, 4)
         if want.tangent:
             symmetric = self.rotation != "chord"
             out = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta, eq=eq,
@@ -719,7 +715,7 @@ class NetworkRVE:
                              residual=eq.residual)
         resp.stable = stable
         resp.failure = _failure_reasons(eq, stable, self.newton)
-        m = None if M is None else M.shape[1]
+        m = M.shape[1]
         if want.tangent:
             dfb4 = dfb.reshape(n, -1, 2, m)
             dPdt = np.einsum("pbim,bJ->piJm", dfb4, self.Y_b) / l  # (n, 2, 2, m)
@@ -757,22 +753,21 @@ class NetworkRVE:
         arrays = dict(x=x[:, topo.fnodes].reshape(n, -1), theta=theta,
                       has_Y=state["has_Y"].copy(),
                       angles_degenerate=eq.theta[:, topo.degenerate].copy())
-        if self.store_sensitivities:
-            Yold = state["Y"]
-            # four F columns; eight more once the RVE is driven by H (with predictor_H)
-            mY = 12 if (with_H and self.predictor_H) else Yold.shape[2]
-            Ynew = np.zeros((n, Yold.shape[1], mY), Y_DTYPE)
-            k = min(mY, Yold.shape[2])
-            Ynew[..., :k] = Yold[..., :k]
-            if dxi is not None:
-                # a (nearly) singular network gives useless sensitivities: keep them only where
-                # finite and representable, else fall back to the affine guess next time
-                mY = Ynew.shape[2]
-                usable = np.all(np.abs(dxi[..., :mY]) < Y_MAX, axis=(1, 2))
-                Ynew[usable] = 0
-                Ynew[usable, :, :min(mY, m)] = dxi[usable][..., :mY].astype(Y_DTYPE)
-                arrays["has_Y"] = usable.copy()
-            arrays["Y"] = Ynew
+        Yold = state["Y"]
+        # four F columns; eight more once the RVE is driven by H (with predictor_H)
+        mY = 12 if (with_H and self.predictor_H) else Yold.shape[2]
+        Ynew = np.zeros((n, Yold.shape[1], mY), Y_DTYPE)
+        k = min(mY, Yold.shape[2])
+        Ynew[..., :k] = Yold[..., :k]
+        if dxi is not None:
+            # a (nearly) singular network gives useless sensitivities: keep them only where
+            # finite and representable, else fall back to the affine guess next time
+            mY = Ynew.shape[2]
+            usable = np.all(np.abs(dxi[..., :mY]) < Y_MAX, axis=(1, 2))
+            Ynew[usable] = 0
+            Ynew[usable, :, :min(mY, m)] = dxi[usable][..., :mY].astype(Y_DTYPE)
+            arrays["has_Y"] = usable.copy()
+        arrays["Y"] = Ynew
         resp.state = ArrayState(n, arrays)
         resp.info = dict(seconds=time.perf_counter() - t0, seconds_equilibrium=t_eq,
                          substep_points=int(np.sum(eq.substeps > 1)),

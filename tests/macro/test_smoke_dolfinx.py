@@ -42,13 +42,3 @@ def test_patch_test_is_exact(stretch, tmp_out, mpi_size):
     record = json.loads((tmp_out / "smoke.json").read_text())
     assert record["reaction_y"] == pytest.approx(res.reaction_y, rel=1e-15)
 
-
-def test_main_prints_the_reaction(tmp_out, capsys, mpi_size):
-    from fe2_dolfinx.macro.smoke import main
-
-    assert main(["--out", str(tmp_out), "-n", "3"]) == 0
-    out = capsys.readouterr().out
-    from fe2_dolfinx._logging import mpi_rank
-
-    if mpi_rank() == 0:
-        assert "smoke: reaction R_y = " in out and "-> OK" in out
