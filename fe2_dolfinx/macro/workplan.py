@@ -175,54 +175,24 @@ def exchange(comm, outgoing: list) -> list:
 
 
 def concat_states(parts: list) -> ArrayState:
-    """One ArrayState from several (same array names). Trailing shapes that differ are padded
-    with zeros to the largest: of one region's states only the initial ones are smaller (the
-    network RVE's sensitivities ``Y`` grow from 4 to 12 columns with the first H drive, and an
-    initial state holds zeros there, unused), so the padding changes nothing."""
-    parts = [p for p in parts if p is not None]
-    n = sum(p.n for p in parts)
-    names = sorted(parts[0].arrays) if parts else []
-    out = {}
-    for k in names:
-        arrs = [p.arrays[k] for p in parts]
-        shape = tuple(np.max([a.shape[1:] for a in arrs], axis=0)) if arrs[0].ndim > 1 else ()
-        if all(a.shape[1:] == shape for a in arrs):
-            out[k] = np.concatenate(arrs) if len(arrs) > 1 else arrs[0].copy()
-            continue
-        full = np.zeros((n,) + shape, dtype=arrs[0].dtype)
-        i = 0
-        for a in arrs:
-            full[(slice(i, i + len(a)),) + tuple(slice(0, s) for s in a.shape[1:])] = a
-            i += len(a)
-        out[k] = full
-    return ArrayState(n, out)
+    """One ArrayState from several (same array names): :meth:`ArrayState.concatenate`.
+    Trailing shapes that differ are padded with zeros to the largest: of one region's states
+    only the initial ones are smaller (the network RVE's sensitivities ``Y`` grow from 4 to 12
+    columns with the first H drive, and an initial state holds zeros there, unused), so the
+    padding changes nothing."""
+    return ArrayState.concatenate(parts)
 
 
 def put_rows(base: ArrayState, idx, part: ArrayState) -> ArrayState:
-    """``base`` with the rows ``idx`` taken from ``part`` (a new state; trailing shapes that
-    differ are padded as in :func:`concat_states`)."""
+    """``base`` with the rows ``idx`` taken from ``part`` (:meth:`ArrayState.replaced`,
+    trailing shapes padded as in :func:`concat_states`); ``base`` itself when ``idx`` is empty,
+    ``part`` itself when ``idx`` is every row in order."""
     idx = np.asarray(idx, dtype=np.int64)
     if len(idx) == 0:
         return base
     if len(idx) == base.n and np.array_equal(idx, np.arange(base.n)):
         return part
-    out = {}
-    for k, a in base.arrays.items():
-        b = part.arrays[k]
-        if a.shape[1:] != b.shape[1:]:
-            shape = tuple(np.maximum(a.shape[1:], b.shape[1:]))
-            grown = np.zeros((base.n,) + shape, dtype=a.dtype)
-            grown[(slice(None),) + tuple(slice(0, s) for s in a.shape[1:])] = a
-            a = grown
-            if b.shape[1:] != shape:
-                g = np.zeros((len(b),) + shape, dtype=b.dtype)
-                g[(slice(None),) + tuple(slice(0, s) for s in b.shape[1:])] = b
-                b = g
-        else:
-            a = a.copy()
-        a[idx] = b
-        out[k] = a
-    return ArrayState(base.n, out)
+    return base.replaced(idx, part)
 
 
 def _spec(state: ArrayState) -> tuple:

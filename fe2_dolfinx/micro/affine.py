@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import InputError
 from .laws import ExponentialLaw
 from .network import Network
-from .protocol import ArrayState, Kinematics, MicroResponse, Want
+from .protocol import ArrayState, Kinematics, MicroResponse, Want, cauchy_stress
 from .stats import birefringence, orientation_tensor
 
 __all__ = ["AffineNetwork"]
@@ -59,6 +59,29 @@ class AffineNetwork:
     def initial_state(self, n_points: int) -> ArrayState:
         return ArrayState(int(n_points), {})
 
+    # ----------------------------------------------------------------- geometry (optional protocol)
+    @property
+    def reference_nodes(self) -> np.ndarray:
+        """(N, 2) reference node positions (unit RVE; :class:`~.protocol.MicroGeometry`)."""
+        return self.network.nodes
+
+    @property
+    def segments(self) -> np.ndarray:
+        """(S, 2) segment node pairs (:class:`~.protocol.MicroGeometry`)."""
+        return self.network.segments
+
+    def node_positions(self, kin: Kinematics, state: ArrayState) -> np.ndarray:
+        """(n, N, 2): every node follows F, ``x = C + F (X − C)`` (H is not used)."""
+        return 0.5 + np.einsum("pij,bj->pbi", kin.F, self.network.nodes - 0.5)
+
+    @property
+    def extra_shapes(self) -> dict:
+        """The extras of :meth:`evaluate` with ``want.extras``: key -> per-point shape."""
+        out = {k: () for k in ("gamma", "phi", "phi_deg", "gamma_xx", "gamma_yy", "cos_phi",
+                               "sin_phi", "Omega1", "Omega2")}
+        out.update(Omega=(2, 2), length=(), stretch=(self.network.n_segments,), cauchy=(2, 2))
+        return out
+
     def evaluate(self, kin: Kinematics, state: ArrayState, want: Want = Want()) -> MicroResponse:
         t0 = time.perf_counter()
         F = kin.F
@@ -84,11 +107,11 @@ class AffineNetwork:
             if want.tangent:
                 resp.dQdF = np.zeros((n, 2, 2, 2))
         if want.extras:
-            x = 0.5 + np.einsum("pij,bj->pbi", F, self.network.nodes - 0.5)
+            x = self.node_positions(kin, state)
             Om, tot = orientation_tensor(x, self.network.segments)
             ex = birefringence(Om, tot, np.linalg.det(F))
             ex.update(Omega=Om, length=tot, stretch=lam,
-                      cauchy=np.einsum("piJ,pkJ->pik", P, F) / np.linalg.det(F)[:, None, None])
+                      cauchy=cauchy_stress(P, F))
             resp.extras = ex
         resp.info = dict(seconds=time.perf_counter() - t0)
         return resp

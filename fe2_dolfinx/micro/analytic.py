@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .protocol import ArrayState, Kinematics, MicroResponse, Want
+from .protocol import ArrayState, Kinematics, MicroResponse, Want, cauchy_stress
 
 __all__ = ["NeoHookean", "neo_hookean_P", "neo_hookean_dPdF"]
 
@@ -98,6 +98,8 @@ class NeoHookean:
     """
 
     name = "neo-hookean"
+    #: the extras of evaluate with want.extras: key -> per-point shape
+    extra_shapes = {"cauchy": (2, 2)}
 
     def __init__(self, mu: float = 1.0, lam: float = 1.0, q0=(0.0, 0.0), c_QF: float = 0.0,
                  b=(1.0, 0.0), c_PH: float = 0.0, a=(1.0, 0.5), c_QH: float = 0.0):
@@ -177,5 +179,5 @@ class NeoHookean:
                     resp.dQdH = np.broadcast_to(dQdH, (n, 2, 2, 2, 2)).copy()
         if want.extras:
             Jc = _det(Fs)
-            resp.extras["cauchy"] = np.einsum("piJ,pkJ->pik", P, Fs) / Jc[:, None, None]
+            resp.extras["cauchy"] = cauchy_stress(P, Fs, Jc)
         return resp

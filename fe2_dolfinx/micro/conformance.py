@@ -2,8 +2,16 @@
 
 :func:`check_micro_model` evaluates a model through :mod:`.protocol` and checks
 
+* the state: ``initial_state`` and every response's state are :class:`~.protocol.ArrayState`
+  bundles of as many points as were evaluated, with the same array names and per-point shapes
+  (what checkpoints, sharing and balancing rely on), and a point's trial state does not depend
+  on the other points of the batch (its names and shapes);
 * shapes and finiteness of what was asked for (and ``None`` for what was not);
 * purity: neither the kinematics nor the state passed in are modified;
+* the extras: with ``want.extras`` exactly the declared keys (``extra_shapes``) with their
+  per-point shapes;
+* the geometry, where the model implements :class:`~.protocol.MicroGeometry`: node positions of
+  shape (n, N, 2), finite, equal to the reference nodes at F = I from the initial state;
 * consistent tangents: dP/dF, dQ/dF, dP/dH, dQ/dH against central finite differences;
 * objectivity: P(RF, RH) = R P(F, H) and Q(RF, RH) = R Q(F, H) for a rotation R;
 * batch = one-by-one: evaluating the points together equals evaluating them one at a time.
@@ -22,7 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .protocol import Kinematics, MicroModel, MicroResponse, Want
+from .protocol import (ArrayState, Kinematics, MicroGeometry, MicroModel, MicroResponse, Want,
+                       extra_shapes)
 
 __all__ = ["check_micro_model", "ConformanceReport", "fd_tangents", "random_rotation"]
 
@@ -111,6 +120,73 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b)) / scale)
 
 
+def _state_failures(where: str, state, n: int, like: ArrayState | None = None) -> list:
+    """What is wrong with ``state`` as the contract's state of ``n`` points ([] if nothing).
+    ``like``: a state whose array names and per-point shapes it must have (trailing shapes
+    may grow, never shrink: see :class:`~.protocol.ArrayState`)."""
+    if not isinstance(state, ArrayState):
+        return [f"{where}: expected an ArrayState (fe2_dolfinx.micro.protocol) of {n} points, "
+                f"got {type(state).__name__}; the macro side checkpoints, shares and balances "
+                f"states through its operations (an empty ArrayState(n, {{}}) for a model "
+                f"without history)"]
+    out = []
+    if state.n != n:
+        out.append(f"{where}: expected {n} points, got an ArrayState of {state.n}")
+    if like is not None:
+        if set(state.arrays) != set(like.arrays):
+            out.append(f"{where}: array names {sorted(state.arrays)} differ from the initial "
+                       f"state's {sorted(like.arrays)}")
+        else:
+            for k, a in state.arrays.items():
+                b = like.arrays[k]
+                if a.ndim != b.ndim or any(x < y for x, y in zip(a.shape[1:], b.shape[1:])):
+                    out.append(f"{where}[{k!r}]: per-point shape {a.shape[1:]}, the initial "
+                               f"state's {b.shape[1:]}")
+    return out
+
+
+def _extras_failures(model, kin: Kinematics, state) -> list:
+    """The extras of one evaluation against the model's declaration."""
+    n = kin.n
+    decl = extra_shapes(model)
+    r = model.evaluate(kin, state, Want(tangent=False, Q=False, extras=True))
+    got = dict(r.extras or {})
+    out = []
+    if set(got) != set(decl):
+        out.append(f"extras: returned keys {sorted(got)}, declared (extra_shapes) "
+                   f"{sorted(decl)}; declare every extra with its per-point shape")
+    for k in sorted(set(got) & set(decl)):
+        if np.shape(got[k]) != (n,) + decl[k]:
+            out.append(f"extras[{k!r}]: expected shape {(n,) + decl[k]} (declared), got "
+                       f"{np.shape(got[k])}")
+    return out
+
+
+def _geometry_failures(model, kin: Kinematics, state) -> list:
+    """The optional geometry protocol, where the model implements it."""
+    if not isinstance(model, MicroGeometry):
+        return []
+    X = np.asarray(model.reference_nodes)
+    seg = np.asarray(model.segments)
+    out = []
+    if X.ndim != 2 or X.shape[1] != 2:
+        return [f"reference_nodes: expected shape (N, 2), got {X.shape}"]
+    if seg.ndim != 2 or seg.shape[1] != 2 or not np.issubdtype(seg.dtype, np.integer) or \
+            (seg.size and (seg.min() < 0 or seg.max() >= len(X))):
+        out.append(f"segments: expected (S, 2) integer node indices in [0, {len(X)}), got "
+                   f"shape {seg.shape}, dtype {seg.dtype}")
+    x = np.asarray(model.node_positions(kin, state))
+    if x.shape != (kin.n, len(X), 2):
+        out.append(f"node_positions: expected shape {(kin.n, len(X), 2)}, got {x.shape}")
+    elif not np.all(np.isfinite(x)):
+        out.append("node_positions: expected finite values")
+    x0 = np.asarray(model.node_positions(Kinematics(np.eye(2)[None]), model.initial_state(1)))
+    if x0.shape != (1, len(X), 2) or not np.allclose(x0[0], X, rtol=0.0, atol=1e-12):
+        out.append("node_positions: at F = I from the initial state, expected the reference "
+                   "nodes")
+    return out
+
+
 def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: Want | None = None,
                       with_Q: bool | None = None,
                       rtol: float = 1e-5, h: float = 1e-5, check_batch: bool = True,
@@ -140,9 +216,17 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: W
     if with_Q is None and want is not None:
         with_Q = want.Q
     with_Q = bool(getattr(model, "supports_Q", False)) if with_Q is None else with_Q
-    if state is None:
-        state = model.initial_state(kin.n)
     n = kin.n
+    init = model.initial_state(n)
+    rep.failures += _state_failures("initial_state", init, n)
+    if state is None:
+        state = init
+    else:
+        rep.failures += _state_failures("state (passed in)", state, n)
+    if rep.failures:          # nothing further can be evaluated from a state that is not one
+        if raise_on_failure:
+            raise AssertionError("; ".join(rep.failures))
+        return rep
     kin0, state0 = _snapshot(kin), _snapshot(state)
     want = Want(tangent=True, Q=with_Q)
     r: MicroResponse = model.evaluate(kin, state, want)
@@ -150,6 +234,7 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: W
         rep.failures.append("evaluate modified the kinematics passed in")
     if not _same(state, state0):
         rep.failures.append("evaluate modified the state passed in")
+    rep.failures += _state_failures("response state", r.state, n, like=init)
     shapes = {"P": (n, 2, 2), "dPdF": (n, 2, 2, 2, 2), "converged": (n,), "iterations": (n,),
               "residual": (n,)}
     if with_Q:
@@ -169,8 +254,13 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: W
     r_noT = model.evaluate(kin, state, Want(tangent=False, Q=False))
     if r_noT.dPdF is not None or r_noT.Q is not None:
         rep.failures.append("fields not asked for (tangent, Q) must be None")
+    rep.failures += _extras_failures(model, kin, state)
+    if isinstance(r.state, ArrayState) and r.state.n == n:
+        rep.failures += _geometry_failures(model, kin, r.state)
     if rep.failures and raise_on_failure:
         raise AssertionError("; ".join(rep.failures))
+    if not isinstance(r.state, ArrayState) or r.state.n != n:
+        return rep           # the finite differences below start from the response state
     # tangents against finite differences, from the converged trial state
     fd = fd_tangents(model, kin, r.state, h=h, with_Q=with_Q)
     for name, ref in fd.items():
@@ -204,9 +294,16 @@ def check_micro_model(model: MicroModel, kin: Kinematics, state=None, *, want: W
     if check_batch and n > 1:
         worst = 0.0
         for p in range(n):
-            sp_ = state.take([p]) if hasattr(state, "take") else state
-            r1 = model.evaluate(kin.take([p]), sp_, Want(False, with_Q))
+            r1 = model.evaluate(kin.take([p]), state.take([p]), Want(False, with_Q))
             worst = max(worst, _rel(r1.P[0], r.P[p]) if np.max(np.abs(r.P[p])) > 0 else 0.0)
+            st1 = _state_failures(f"response state of point {p} alone", r1.state, 1, like=init)
+            if not st1 and isinstance(r.state, ArrayState):
+                one = r.state.take([p])
+                st1 = [f"response state of point {p} alone: array {k!r} has shape "
+                       f"{a.shape[1:]} per point, {one.arrays[k].shape[1:]} in the batch"
+                       for k, a in r1.state.arrays.items()
+                       if k in one.arrays and a.shape[1:] != one.arrays[k].shape[1:]]
+            rep.failures += st1[:1]
         rep.errors["batch_vs_single"] = worst
         if worst > rtol:
             rep.failures.append(f"batch evaluation differs from one-by-one by {worst:.2e} relative")

@@ -34,7 +34,7 @@ from .equilibrium import (TWO_PI, EquilibriumResult, NetworkMechanics, NetworkTo
                           solve_equilibrium, solve_stabilized)
 from .laws import AngularSpring, ExponentialLaw
 from .network import Network
-from .protocol import ArrayState, Kinematics, MicroResponse, Want
+from .protocol import ArrayState, Kinematics, MicroResponse, Want, cauchy_stress
 from .stats import birefringence, orientation_tensor
 
 log = logging.getLogger(__name__)
@@ -130,9 +130,7 @@ def _concatenate(parts: list) -> MicroResponse:
     for k in ("dPdF", "Q", "dQdF", "dPdH", "dQdH", "stable", "failure"):
         setattr(out, k, cat([getattr(r, k) for r in parts]))
     out.extras = {k: np.concatenate([r.extras[k] for r in parts]) for k in parts[0].extras}
-    st = [r.state for r in parts]
-    out.state = ArrayState(sum(x.n for x in st), {k: np.concatenate([x.arrays[k] for x in st])
-                                                   for k in st[0].arrays})
+    out.state = ArrayState.concatenate([r.state for r in parts])
     out.info = {k: sum(r.info[k] for r in parts) for k in parts[0].info}
     out.info["batches"] = len(parts)
     return out
@@ -261,6 +259,37 @@ class NetworkRVE:
                                                         (n_points, int(deg.sum()))).copy())
         arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)   # grows to 12 with H
         return ArrayState(n_points, arrays)
+
+    # ----------------------------------------------------------------- geometry (optional protocol)
+    @property
+    def reference_nodes(self) -> np.ndarray:
+        """(N, 2) reference node positions (unit RVE; :class:`~.protocol.MicroGeometry`)."""
+        return self.network.nodes
+
+    @property
+    def segments(self) -> np.ndarray:
+        """(S, 2) segment node pairs (:class:`~.protocol.MicroGeometry`)."""
+        return self.network.segments
+
+    def node_positions(self, kin: Kinematics, state: ArrayState) -> np.ndarray:
+        """(n, N, 2) node positions: every node on the boundary drive's map of (F, H)
+        (``x = C + F Y + ½ l H : Y Y``), the free nodes from the state
+        (:class:`~.protocol.MicroGeometry`)."""
+        x = self._positions(kin.F, kin.H, self.network.nodes - CENTER)
+        x[:, self.topo.fnodes] = state["x"].reshape(kin.n, -1, 2)
+        return x
+
+    @property
+    def extra_shapes(self) -> dict:
+        """The extras :meth:`evaluate` returns with ``want.extras``: key -> per-point shape
+        (the birefringence proxies of :func:`~.stats.birefringence`, ``Omega``, the total
+        segment length ``length``, ``stretch`` per segment, ``cauchy``, and
+        ``barrier_segments``, the count of segments in the compression barrier)."""
+        out = {k: () for k in ("gamma", "phi", "phi_deg", "gamma_xx", "gamma_yy", "cos_phi",
+                               "sin_phi", "Omega1", "Omega2")}
+        out.update(Omega=(2, 2), length=(), stretch=(self.network.n_segments,),
+                   cauchy=(2, 2), barrier_segments=())
+        return out
 
     def state_angles(self, state) -> np.ndarray:
         """Unwrapped angles (n, n_triples) of the angular pairs in the state's configuration.
@@ -664,9 +693,7 @@ class NetworkRVE:
                 r.dQdF = z(2, 2, 2)
                 r.dQdH = z(2, 2, 2, 2) if with_H else None
         if want.extras:
-            r.extras = {k: z(*shape) for k, shape in (("Omega", (2, 2)), ("cauchy", (2, 2)),
-                                                       ("gamma", ()), ("gamma_xx", ()),
-                                                       ("gamma_yy", ()), ("phi", ()))}
+            r.extras = {k: z(*shape) for k, shape in self.extra_shapes.items()}
         r.info = dict(seconds=0.0, seconds_equilibrium=0.0, substep_points=0, factorizations=0,
                       failed=0, barrier_points=0, energy_minimised=0, saddles_left=0)
         return r
@@ -746,7 +773,7 @@ class NetworkRVE:
             ob = birefringence(Om, tot, J)     # current RVE area = det F (unit reference area)
             ob.update(Omega=Om, length=tot,
                       stretch=np.linalg.norm(x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]], axis=2) / topo.L0)
-            ob["cauchy"] = np.einsum("piJ,pkJ->pik", P, F) / J[:, None, None]
+            ob["cauchy"] = cauchy_stress(P, F, J)
             ob["barrier_segments"] = eq.barrier
             resp.extras = ob
         # trial state
