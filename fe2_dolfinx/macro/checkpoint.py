@@ -8,13 +8,14 @@ stopped:
 
 * the macro displacement at the last two converged loads (the extrapolation predictor uses
   both) with the coordinates of their dofs;
-* every region's committed micro state (the generic :class:`~fe2_dolfinx.micro.protocol.
-  ArrayState` arrays: node positions, drive, sensitivities) with the Gauss point coordinates;
-* every region's committed micro solve records (:mod:`~fe2_dolfinx.macro.reuse`: kinematics,
-  response and tangent of each point's last solve, curvature estimates, recorded costs), so
-  reuse and balancing go on as they would have;
+* every region's committed micro state and solve records, as the coupler gives them
+  (:meth:`~fe2_dolfinx.macro.coupling.Coupler.state_dict`: the
+  :class:`~fe2_dolfinx.micro.protocol.ArrayState` arrays of any model, and the records of
+  :mod:`~fe2_dolfinx.macro.reuse`, so reuse and balancing go on as they would have) with the
+  Gauss point coordinates;
 * the load parameter, the next increment, the cut-back count and the step records written so
-  far (``run.json``'s ``steps``), and the scene input, to refuse resuming a different scene.
+  far (``run.json``'s ``steps``), and the scene record the caller gives (the scene layer uses
+  it to refuse resuming a different scene: :mod:`fe2_dolfinx.scenes.resume`).
 
 Values are stored by coordinates, not by rank-local numbering, so a run can resume on another
 number of ranks (matching is to 1e-9 of the mesh size). The file is written to a temporary
@@ -48,19 +49,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
-from ..micro.protocol import ArrayState
 from .collective import together
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Checkpointer", "load_checkpoint", "checkpoint_path", "read_meta", "mesh_signature",
-           "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "METHOD_PARAMS"]
-
-#: region parameters that choose how an equilibrium is found, not which one the scene asks
-#: for; a resumed run may change them (said in the log, recorded in its run.json). ``solver``:
-#: the first micro solve (newton | minimize). Replayed at the paper's size (scene 2, 9 x 15,
-#: 20 points of the first sweep at 27.25 %) both solvers give P equal to 5e-11.
-METHOD_PARAMS = ("solver",)
+           "CHECKPOINT_FORMAT", "CHECKPOINT_NAME"]
 
 CHECKPOINT_FORMAT = "fe2-checkpoint-1"
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -160,14 +154,13 @@ class Checkpointer:
               else u_older[: n * bs].reshape(n, bs))
         arrays = {"dof_x": _gather(comm, X), "u": _gather(comm, u), "u_older": _gather(comm, uo)}
         coords = S.rule.coordinates()
-        for k, r in enumerate(S.coupler.regions):
+        parts = S.coupler.state_dict()                     # committed states, solve records
+        for k, (r, part) in enumerate(zip(S.coupler.regions, parts)):
             arrays[f"r{k}.x"] = _gather(comm, coords[r.points])
-            names = sorted(r.committed.arrays)
-            names = comm.bcast(names, root=0)
-            for name in names:
-                arrays[f"r{k}.s.{name}"] = _gather(comm, r.committed.arrays[name])
-            mem = S.coupler.memory_arrays(k)               # solve records (reuse.py)
-            for name in comm.bcast(sorted(mem), root=0):   # the same names on every rank
+            for name in comm.bcast(sorted(part["state"]), root=0):   # the same on every rank
+                arrays[f"r{k}.s.{name}"] = _gather(comm, part["state"][name])
+            mem = part["records"]                          # (reuse.py)
+            for name in comm.bcast(sorted(mem), root=0):
                 arrays[f"r{k}.m.{name}"] = _gather(comm, mem[name])
         with together(comm, f"writing the checkpoint {str(self.path)!r}"):
             if comm.rank == 0:
@@ -293,48 +286,26 @@ def _match(saved_x, x, scale, what):
     return j
 
 
-def load_checkpoint(S, path, scene: dict | None = None) -> dict:
+def load_checkpoint(S, path) -> dict:
     """Restore the run ``S`` to the checkpoint's converged state. Collective.
 
-    Sets the displacement, every region's committed (and warm-start) micro state, the solver's
-    load, predictor history, next increment and cut-back count. ``scene`` (the current scene
-    record) must have the stored input apart from the ``output`` table, the load target and the
-    method options :data:`METHOD_PARAMS` (a change of those is logged); models built
-    differently from the same input (the code changed) are only warned about.
+    Sets the displacement, every region's committed (and warm-start) micro state (through
+    :meth:`~fe2_dolfinx.macro.coupling.Coupler.load_state_dict`), the solver's load, predictor
+    history, next increment and cut-back count. Whether the checkpoint is of the same scene is
+    the scene layer's question (:func:`fe2_dolfinx.scenes.resume.check_resumed_scene`, on the
+    metadata's ``scene``), asked before the run is built.
 
     Returns:
         The metadata (``lam``, ``steps`` — the step records written before, ...).
 
     Raises:
-        InputError: missing or unreadable file, another scene, another mesh or regions.
+        InputError: missing or unreadable file, another mesh or regions.
     """
     from .build import bounding_box
     comm = S.msh.comm
     path = checkpoint_path(path)
     with together(comm, f"reading the checkpoint {str(path)!r}"):
         meta = read_meta(path)      # every rank reads (small); one verdict for all ranks
-    if scene is not None:
-        saved = meta.get("scene") or {}
-        diff = _scene_difference({"input": saved.get("input", {})}, {"input": scene.get("input", {})})
-        if diff:
-            raise InputError(f"resume: the checkpoint {str(path)!r} is of another scene: {diff}")
-        for what in _method_changes(saved.get("input", {}), scene.get("input", {})):
-            if comm.rank == 0:
-                log.warning("resume: %s (a method option: the run goes on with it)", what)
-        w_old = (saved.get("input", {}) or {}).get("work", {}) or {}
-        w_new = (scene.get("input", {}) or {}).get("work", {}) or {}
-        if w_old != w_new and comm.rank == 0:
-            log.warning("resume: work = %s here, %s in the checkpoint (how the micro work is "
-                        "spent: the run goes on with it)", w_new, w_old)
-        # the same input can build other models when the code changed (a new default): allowed,
-        # but said (run.json's provenance records both commits)
-        for k, (a, b) in enumerate(zip(saved.get("models", []), scene.get("models", []))):
-            ra, rb = str(a.get("repr", "")), str(b.get("repr", ""))
-            if ra != rb and comm.rank == 0:
-                i = next((j for j, (x, y) in enumerate(zip(ra, rb)) if x != y), min(len(ra), len(rb)))
-                log.warning("resume: region %d's micro model differs from the checkpoint's (code "
-                            "changed since?): ...%s... here, ...%s... there", k,
-                            rb[max(0, i - 30):i + 40], ra[max(0, i - 30):i + 40])
     names = [r.name for r in S.coupler.regions]
     if meta["regions"] != names:
         raise InputError(f"resume: checkpoint regions {meta['regions']} differ from this run's "
@@ -379,28 +350,15 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
                 raise InputError(f"resume: {str(path)!r}: the displacement is not finite or has "
                                  f"the wrong size (a damaged or hand-edited checkpoint)")
             u_older = z["u_older"][j].reshape(-1) if meta["has_older"] else None
-            states, records = [], []
+            parts = []
             for k, r in enumerate(S.coupler.regions):
                 jr = _match(z[f"r{k}.x"], coords[r.points], scale,
                             f"Gauss points of region {r.name!r}")
-                pre = f"r{k}.s."
-                arr = {key[len(pre):]: z[key][jr] for key in z.files if key.startswith(pre)}
-                have = set(r.committed.arrays)
-                if set(arr) != have:
-                    raise InputError(f"resume: region {r.name!r}: checkpoint state arrays "
-                                     f"{sorted(arr)} differ from the model's {sorted(have)}")
-                # per point, the first axis is the micromesh's size (nodes, pairs): another
-                # network shows there; later axes may grow with the drive (e.g. H columns)
-                for key, a in arr.items():
-                    want = r.committed.arrays[key]
-                    if a.ndim != want.ndim or a.shape[1:2] != want.shape[1:2]:
-                        raise InputError(f"resume: region {r.name!r}: state array {key!r} has "
-                                         f"shape {a.shape[1:]} per point, the model's "
-                                         f"{want.shape[1:]}")
-                states.append(ArrayState(len(r.points), arr))
-                pm = f"r{k}.m."                  # solve records (reuse.py); older files: none
-                records.append({key[len(pm):]: z[key][jr] for key in z.files
-                                if key.startswith(pm)})
+                pre, pm = f"r{k}.s.", f"r{k}.m."  # state arrays; solve records (reuse.py)
+                parts.append({"state": {key[len(pre):]: z[key][jr] for key in z.files
+                                        if key.startswith(pre)},
+                              "records": {key[len(pm):]: z[key][jr] for key in z.files
+                                          if key.startswith(pm)}})
     except InputError:
         raise
     except Exception as exc:         # noqa: BLE001 -- inconsistent arrays of a damaged file
@@ -409,64 +367,9 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
                              f"checkpoint holds plain arrays and is never unpickled") from None
         raise InputError(f"resume: {str(path)!r} is damaged or inconsistent "
                          f"({type(exc).__name__}: {exc})") from None
+    try:
+        S.coupler.load_state_dict(parts)       # checks every region before it sets any
+    except ValueError as exc:
+        raise InputError(f"resume: {str(path)!r}: {exc}") from None
     S.u.x.array[:] = u
-    for r, st in zip(S.coupler.regions, states):
-        r.committed = st
-        r.start = st
-    for k, (r, rec) in enumerate(zip(S.coupler.regions, records)):
-        if rec:
-            try:
-                S.coupler.load_memory(k, rec)
-            except ValueError as exc:
-                raise InputError(f"resume: region {r.name!r}: {exc}") from None
     return u_older
-
-
-def _method_changes(saved: dict, now: dict) -> list[str]:
-    """'regions[k].params.NAME = new here, old in the checkpoint' for every changed
-    :data:`METHOD_PARAMS` entry (an absent entry reads as the model's default, shown None)."""
-    out = []
-    for k, (a, b) in enumerate(zip(saved.get("regions", []), now.get("regions", []))):
-        pa, pb = a.get("params", {}) or {}, b.get("params", {}) or {}
-        for name in METHOD_PARAMS:
-            if pa.get(name) != pb.get(name):
-                out.append(f"regions[{k}].params.{name} = {pb.get(name)!r} here, "
-                           f"{pa.get(name)!r} in the checkpoint")
-    return out
-
-
-def _scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output, work, load target and stops and
-    :data:`METHOD_PARAMS`,
-    else the first key."""
-    def strip(d):
-        d = json.loads(json.dumps(d, default=_jsonable))
-        d.get("input", {}).pop("output", None)
-        d.get("input", {}).pop("work", None)    # how the micro work is spent, not the physics
-        for name in ("target", "stops"):    # where the path ends or lands, not how it steps
-            d.get("input", {}).get("load", {}).pop(name, None)
-        for r in d.get("input", {}).get("regions", []) or []:
-            for name in METHOD_PARAMS:
-                (r.get("params") or {}).pop(name, None)
-        return d
-
-    a, b = strip(saved), strip(now)
-
-    def first(x, y, where):
-        if isinstance(x, dict) and isinstance(y, dict):
-            for k in sorted(set(x) | set(y)):
-                if k not in x or k not in y:
-                    return f"{where}{k} present in only one"
-                r = first(x[k], y[k], f"{where}{k}.")
-                if r:
-                    return r
-            return ""
-        if isinstance(x, list) and isinstance(y, list) and len(x) == len(y):
-            for i, (xi, yi) in enumerate(zip(x, y)):
-                r = first(xi, yi, f"{where.rstrip('.')}[{i}].")
-                if r:
-                    return r
-            return ""
-        return "" if x == y else f"{where.rstrip('.')} = {y!r} here, {x!r} in the checkpoint"
-
-    return first(a, b, "")

@@ -37,7 +37,8 @@ import numpy as np
 import ufl
 
 from .._platform import release_free_memory
-from ..micro.protocol import ArrayState, Kinematics, MicroModel, MicroResponse, Want
+from ..micro.protocol import (ArrayState, Kinematics, MicroGeometry, MicroModel, MicroResponse,
+                              Want, cauchy_stress)
 from . import _compat
 from .collective import together
 from .forms import make_fields
@@ -590,13 +591,113 @@ class Coupler:
             mem.rollback()
         self._memo = None
 
-    def memory_arrays(self, k: int) -> dict:
-        """Region k's committed solve records (point-major arrays, for checkpoints)."""
-        return self.memory[k].arrays()
+    # ------------------------------------------------------------------ state in and out
+    def state_dict(self) -> list[dict]:
+        """The committed micro state of this rank's points, for checkpoints. Local.
 
-    def load_memory(self, k: int, arrays: dict) -> None:
-        """Restore region k's committed solve records (rows matched to this rank's points)."""
-        self.memory[k].load(arrays)
+        Returns:
+            One dict per region (in order): ``"name"``; ``"state"``: name -> (m, ...) arrays of
+            the committed :class:`~fe2_dolfinx.micro.protocol.ArrayState` (m: the region's
+            owned points, in ``points`` order); ``"records"``: name -> (m, ...) arrays of the
+            committed solve records (:mod:`.reuse`). Copies.
+        """
+        return [{"name": r.name, "state": {k: a.copy() for k, a in r.committed.arrays.items()},
+                 "records": mem.arrays()}
+                for r, mem in zip(self.regions, self.memory)]
+
+    def load_state_dict(self, parts: list[dict]) -> None:
+        """Make ``parts`` (as :meth:`state_dict` gives them, rows in this rank's point order)
+        the committed states and warm starts, and restore the solve records. Local. Every
+        region is checked before anything is set.
+
+        The state arrays must have the model's names; per point, the first trailing axis (the
+        micromesh's size: nodes, pairs) must be the model's, later axes may have grown along
+        the load path (e.g. sensitivity columns with the H drive).
+
+        Raises:
+            ValueError: naming the region and the array that does not fit.
+        """
+        if len(parts) != len(self.regions):
+            raise ValueError(f"{len(parts)} region states given, expected {len(self.regions)}")
+        states = []
+        for r, part in zip(self.regions, parts):
+            arr = {k: np.asarray(a) for k, a in part["state"].items()}
+            have = r.committed.arrays
+            if set(arr) != set(have):
+                raise ValueError(f"region {r.name!r}: state arrays {sorted(arr)} differ from "
+                                 f"the model's {sorted(have)}")
+            for key, a in arr.items():
+                want = have[key]
+                if len(a) != len(r.points) or a.ndim != want.ndim or \
+                        a.shape[1:2] != want.shape[1:2]:
+                    raise ValueError(f"region {r.name!r}: state array {key!r} has shape "
+                                     f"{a.shape}, expected ({len(r.points)}, "
+                                     f"{', '.join(map(str, want.shape[1:]))}) as the model's")
+            states.append(ArrayState(len(r.points), arr))
+        for k, (r, part) in enumerate(zip(self.regions, parts)):
+            if part.get("records"):
+                try:
+                    self.memory[k].load(part["records"])
+                except ValueError as exc:
+                    raise ValueError(f"region {r.name!r}: {exc}") from None
+        for r, st in zip(self.regions, states):
+            r.committed = r.start = st
+        self._memo = None
+
+    def evaluate_extras(self, points) -> dict:
+        """The models' extras at owned points ``points`` (local indices), evaluated from the
+        committed states at the current ``u`` (0 micro iterations for a network RVE after a
+        converged step). Local (not collective; a model that raises raises here).
+
+        Returns:
+            key -> (len(points), ...) arrays in ``points`` order, for every key some region
+            among them declares; NaN rows at points of models without that key.
+        """
+        points = np.asarray(points, dtype=np.int64)
+        F, H = self.kinematics_at(points)
+        out: dict = {}
+        for r in self.regions:
+            sel = np.flatnonzero(np.isin(r.points, points))
+            if not len(sel):
+                continue
+            order = np.argsort(points)
+            rows = order[np.searchsorted(points, r.points[sel], sorter=order)]  # into points
+            kin = Kinematics(F[rows], None if H is None else H[rows])
+            with self.timings("micro"):
+                resp = r.model.evaluate(kin, r.committed.take(sel),
+                                        Want(tangent=False, Q=False, extras=True))
+            for key, v in (resp.extras or {}).items():
+                v = np.asarray(v, dtype=float)
+                if key not in out:
+                    out[key] = np.full((len(points),) + v.shape[1:], np.nan)
+                if out[key].shape[1:] == v.shape[1:]:
+                    out[key][rows] = v
+        return out
+
+    def micro_geometry(self, k: int):
+        """Region k's model as a :class:`~fe2_dolfinx.micro.protocol.MicroGeometry`, or None
+        when it has no drawable micromesh."""
+        model = self.regions[k].model
+        return model if isinstance(model, MicroGeometry) else None
+
+    def node_positions(self, k: int, idx) -> np.ndarray | None:
+        """Deformed micromesh nodes (len(idx), N, 2) of region k's points ``idx`` (indices into
+        the region's ``points``) at the current ``u`` from their committed states, by the
+        model's :class:`~fe2_dolfinx.micro.protocol.MicroGeometry`; None for a model without
+        one. Local."""
+        geo = self.micro_geometry(k)
+        if geo is None:
+            return None
+        r = self.regions[k]
+        idx = np.asarray(idx, dtype=np.int64)
+        F, H = self.kinematics_at(r.points[idx])
+        return np.asarray(geo.node_positions(Kinematics(F, H), r.committed.take(idx)))
+
+    def kinematics_at(self, points) -> tuple[np.ndarray, np.ndarray | None]:
+        """F and H (or None; only where the models use H) at owned points ``points``. Local."""
+        F, H = self.kinematics()
+        points = np.asarray(points, dtype=np.int64)
+        return F[points], (None if H is None else H[points])
 
     def invalidate(self) -> None:
         """Forget the memo (e.g. after the boundary values changed u outside SNES)."""
@@ -634,9 +735,8 @@ class Coupler:
                 if k not in out:
                     out[k] = np.full((n,) + val.shape[1:], np.nan)
                 out[k][r.points] = val
-        if "cauchy" not in out:   # sigma = P F^T / J (2-D membrane Cauchy stress)
-            J = np.linalg.det(m.F)
-            out["cauchy"] = np.einsum("piJ,pkJ->pik", out["P"], m.F) / J[:, None, None]
+        if "cauchy" not in out:
+            out["cauchy"] = cauchy_stress(out["P"], m.F)
         return out
 
 

@@ -4,19 +4,22 @@ A small, separate output feature for the scene figures (the paper's Fig. 5 and F
 the birefringence curves of the central element). It is an ``on_step`` hook of
 :class:`~fe2_dolfinx.macro.solver.MacroSolver` (``f(solver, record)``) and reads only what the
 coupler already holds after a converged step: the committed micro states of each region, and
-the macro displacement ``u``. Nothing in the solver or coupler changes.
+the macro displacement ``u``, through the coupler's :meth:`~fe2_dolfinx.macro.coupling.Coupler.
+evaluate_extras` and :meth:`~fe2_dolfinx.macro.coupling.Coupler.node_positions` (the models'
+:class:`~fe2_dolfinx.micro.protocol.MicroGeometry`). Nothing in the solver or coupler changes;
+a model without geometry gets no micromesh files, a model without extras no probe columns.
 
 Written into ``outdir/snapshots/`` (rank 0):
 
-* ``topology_<region>.npz``: the region's micromesh: ``nodes`` (reference, unit square),
-  ``segments``, ``free`` (indices of the free nodes, in the state's order).
+* ``topology_<region>.npz`` (regions whose model has a geometry): the micromesh, ``nodes``
+  (reference, unit square) and ``segments``.
 * ``step_<NNNN>.npz`` (steps chosen by ``every`` or ``at_loads``, and always the last one
   written): ``load``; per cell (all ranks gathered, sorted by reference midpoint, y then x):
   ``mid`` (reference midpoint), ``vertices`` (4, 2) reference vertex coordinates and
   ``u_vertices`` (4, 2) their displacements (dolfinx Q1 order: (0,0), (1,0), (0,1), (1,1)),
   ``region`` (index into ``regions``), and ``rve_<region>`` the deformed RVE node positions
   (float32, unit RVE, centre (½, ½)) of the cell's first Gauss point for cells of that region
-  (NaN rows for the others); ``regions`` the region names.
+  (NaN rows for the others; only regions with a geometry); ``regions`` the region names.
 * ``probe.csv``: per accepted step the Gauss-point average over the probe cell (the cell whose
   reference midpoint is nearest to ``probe``, default the domain centre) of the models'
   scalar extras (``gamma``, ``gamma_xx``, ``gamma_yy``, ``phi``, ``cos_phi``, ``sin_phi``,
@@ -33,14 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..micro.protocol import Kinematics, Want
 from .collective import together
 
 log = logging.getLogger(__name__)
 
 __all__ = ["MicroSnapshots"]
-
-CENTER = np.array([0.5, 0.5])
 
 
 class MicroSnapshots:
@@ -113,12 +113,12 @@ class MicroSnapshots:
             self.outdir.mkdir(parents=True, exist_ok=True)
             if self.previous is not None and self.previous.is_dir():
                 done = self._copy_previous(lam_before)
-            for r in c.regions:
-                net = r.model.network
-                topo = getattr(r.model, "topo", None)
-                free = topo.fnodes if topo is not None else np.arange(0)
-                np.savez(self.outdir / f"topology_{r.name}.npz", nodes=net.nodes,
-                         segments=net.segments, free=free)
+            for k, r in enumerate(c.regions):
+                geo = c.micro_geometry(k)
+                if geo is not None:        # a model without a drawable micromesh: none
+                    np.savez(self.outdir / f"topology_{r.name}.npz",
+                             nodes=np.asarray(geo.reference_nodes),
+                             segments=np.asarray(geo.segments))
         done = comm.bcast(done, root=0)
         if done:
             self._done_loads.update(done)
@@ -145,15 +145,14 @@ class MicroSnapshots:
     def __call__(self, solver, rec) -> None:
         if not self._setup:
             self._init(solver, rec.load - rec.dlam)     # the load before this step
-        F, H = self.coupler.kinematics()
-        self._write_probe(rec, F, H)
+        self._write_probe(rec)
         save = (self.every > 0 and rec.step % self.every == 0)
         for a in self.at_loads:
             if a not in self._done_loads and rec.load >= a - 1e-9:
                 self._done_loads.add(a)
                 save = True
         if save:
-            self._write_meshes(rec.step, rec.load, F, H)
+            self._write_meshes(rec.step, rec.load)
         self._last = (rec.step, rec.load)
 
     def final(self, solver=None, comm=None) -> None:
@@ -180,38 +179,24 @@ class MicroSnapshots:
             return
         step, load = self._last
         if step not in self.saved:
-            F, H = self.coupler.kinematics()
-            self._write_meshes(step, load, F, H)
+            self._write_meshes(step, load)
 
     # ------------------------------------------------------------------ internals
-    def _nodes(self, r, idx, F, H):
-        """Deformed RVE nodes (k, n_nodes, 2) of region r's points idx (region-local)."""
-        model = r.model
-        pts = r.points[idx]
-        Fp = F[pts]
-        X = model.network.nodes - CENTER
-        x = CENTER + np.einsum("pij,bj->pbi", Fp, X)
-        topo = getattr(model, "topo", None)
-        if topo is not None and H is not None and getattr(model, "supports_H", False):
-            # boundary drive of NetworkRVE._positions: x = C + F Y + ½ l H : Y Y
-            x = x + 0.5 * model.averaging_length * np.einsum("pijk,bj,bk->pbi", H[pts], X, X)
-        state = r.committed
-        if topo is not None and hasattr(state, "arrays") and "x" in state.arrays:
-            x[:, topo.fnodes] = state["x"][idx].reshape(len(idx), -1, 2)
-        return x
-
-    def _write_meshes(self, step, load, F, H):
+    def _write_meshes(self, step, load):
         comm, rule, c = self.comm, self.rule, self.coupler
         X = self.msh.geometry.x[:, :2]
         U = self.u.x.array.reshape(-1, 2)
         loc = {"mid": self.mids, "vertices": X[self.vert_idx],
                "u_vertices": U[self.u_dofs], "region": self.cell_region}
         for k, r in enumerate(c.regions):
-            nn = len(r.model.network.nodes)
+            geo = c.micro_geometry(k)
+            if geo is None:
+                continue
+            nn = len(geo.reference_nodes)
             arr = np.full((rule.n_own_cells, nn, 2), np.nan, dtype=np.float32)
             mine = np.flatnonzero(self.cell_region == k)
             if len(mine):
-                arr[mine] = self._nodes(r, self.cell_pos[mine], F, H).astype(np.float32)
+                arr[mine] = c.node_positions(k, self.cell_pos[mine]).astype(np.float32)
             loc[f"rve_{r.name}"] = arr
         parts = comm.gather(loc, root=0)
         with together(comm, "writing a micromesh snapshot"):
@@ -223,39 +208,29 @@ class MicroSnapshots:
                                     regions=np.array([r.name for r in c.regions]), **out)
         self.saved.append(step)
 
-    def _write_probe(self, rec, F, H):
+    def _write_probe(self, rec):
         comm, row = self.comm, None
         with together(comm, "micro model evaluation (probe)"):
-            row = self._probe_row(F, H)
+            row = self._probe_row()
         row = comm.bcast(row, root=self.probe_rank)
         with together(comm, "writing probe.csv"):
             if comm.rank == 0:
                 self._append_probe(rec, row)
 
-    def _probe_row(self, F, H):
-        """The probe cell's Gauss-point mean of the models' scalar extras (None off its rank)."""
-        c, row = self.coupler, None
-        if self.probe_cell is not None:
-            nq = self.rule.nq
-            pts = self.probe_cell * nq + np.arange(nq)
-            vals = {}
-            for r in c.regions:
-                sel = np.flatnonzero(np.isin(r.points, pts))
-                if not len(sel):
-                    continue
-                p = r.points[sel]
-                kin = Kinematics(F[p], None if H is None else H[p])
-                resp = r.model.evaluate(kin, r.committed.take(sel),
-                                        Want(tangent=False, Q=False, extras=True))
-                for key, v in (resp.extras or {}).items():
-                    v = np.asarray(v, dtype=float)
-                    if v.ndim == 1:
-                        vals.setdefault(key, []).extend(v.tolist())
-                    elif v.shape[1:] == (2, 2) and key == "Omega":
-                        for a, (i, j) in zip(("xx", "xy", "yy"), ((0, 0), (0, 1), (1, 1))):
-                            vals.setdefault(f"Omega_{a}", []).extend(v[:, i, j].tolist())
-            row = {k: float(np.mean(v)) for k, v in sorted(vals.items())}
-        return row
+    def _probe_row(self):
+        """The probe cell's Gauss-point mean of the models' scalar extras and of ``Omega``'s
+        components (None off its rank)."""
+        if self.probe_cell is None:
+            return None
+        nq = self.rule.nq
+        vals = {}
+        for key, v in self.coupler.evaluate_extras(self.probe_cell * nq + np.arange(nq)).items():
+            if v.ndim == 1:
+                vals[key] = v
+            elif v.shape[1:] == (2, 2) and key == "Omega":
+                for a, (i, j) in zip(("xx", "xy", "yy"), ((0, 0), (0, 1), (1, 1))):
+                    vals[f"Omega_{a}"] = v[:, i, j]
+        return {k: float(np.nanmean(v)) for k, v in sorted(vals.items())}
 
     def _append_probe(self, rec, row) -> None:
         if self._csv is None:

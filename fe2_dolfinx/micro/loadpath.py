@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
-from .protocol import Kinematics, MicroResponse, Want
+from .protocol import Kinematics, MicroGeometry, MicroResponse, Want
 
 log = logging.getLogger(__name__)
 
@@ -210,20 +210,12 @@ def path_F(path: str, s: float, lateral: float = 1.0, F_end=None) -> np.ndarray:
 
 
 def node_positions(model, F: np.ndarray, state, index: int = 0) -> np.ndarray | None:
-    """All node positions (n_nodes, 2) of point ``index`` of a model state at macro F (2, 2).
-
-    Network RVE: boundary nodes follow F, free nodes come from the state. Affine model: all
-    nodes follow F. Other models: None.
-    """
-    net = getattr(model, "network", None)
-    if net is None:
+    """All node positions (n_nodes, 2) of point ``index`` of a model state at macro F (2, 2),
+    by the model's :class:`~.protocol.MicroGeometry`; None for a model without one."""
+    if not isinstance(model, MicroGeometry):
         return None
-    X = np.asarray(net.nodes)
-    x = 0.5 + (X - 0.5) @ np.asarray(F).T
-    topo = getattr(model, "topo", None)
-    if topo is not None and hasattr(state, "arrays") and "x" in state.arrays:
-        x[topo.fnodes] = np.asarray(state["x"][index]).reshape(-1, 2)
-    return x
+    kin = Kinematics(np.asarray(F, dtype=float)[None])
+    return np.asarray(model.node_positions(kin, state.take([index])))[0]
 
 
 def _force_scale(model) -> float:

@@ -174,8 +174,10 @@ def snapshot_files(run_dir) -> list:
 
 
 def _topologies(run_dir, regions):
-    return {r: np.load(Path(run_dir) / "snapshots" / f"topology_{r}.npz", allow_pickle=False)
-            for r in regions}
+    """Region -> its micromesh (``nodes``, ``segments``), for regions whose model has a
+    geometry (the others have no topology file)."""
+    files = {r: Path(run_dir) / "snapshots" / f"topology_{r}.npz" for r in regions}
+    return {r: np.load(f, allow_pickle=False) for r, f in files.items() if f.is_file()}
 
 
 def _segments_in_cell(x_rve, seg, centre, size, scale):
@@ -221,7 +223,7 @@ def plot_deformed_micromeshes(run_dir, snap=None, out=None, scale=0.8, shade=Non
     segs = []
     for c in range(len(V)):
         k = int(s["region"][c])
-        if k < 0:
+        if k < 0 or regions[k] not in topo:
             continue
         x = s[f"rve_{regions[k]}"][c].astype(float)
         if not np.all(np.isfinite(x)):
@@ -280,6 +282,9 @@ def plot_rve_closeups(run_dir, snap=None, out=None, points=None, title=None):
     for ax, (name, p) in zip(axs, points.items()):
         c = _cell_near(s, p)
         k = int(s["region"][c])
+        if regions[k] not in topo:          # a model without a drawable micromesh
+            ax.set_axis_off()
+            continue
         t = topo[regions[k]]
         seg = t["segments"]
         X = t["nodes"]

@@ -202,6 +202,7 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
     from ..errors import InputError
     from ..macro.checkpoint import Checkpointer, checkpoint_path, load_checkpoint, read_meta
     from ..macro.io import RunWriter
+    from .resume import check_resumed_scene
     from ..macro.collective import together
     out = scene.tables["output"]
     outdir = Path(outdir or scene.output_dir())
@@ -216,14 +217,16 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
                 raise InputError(f"resume: the output folder {str(outdir)!r} is the folder of "
                                  f"the checkpoint; give the resumed run a new folder (nothing "
                                  f"written there is overwritten)")
-            lam = read_meta(ck)["lam"]     # clear error before anything is built
+            saved = read_meta(ck)          # clear errors before anything is built
+            check_resumed_scene(saved.get("scene") or {}, record, ck, say=comm.rank == 0)
+            lam = saved["lam"]
             if lam > target + 1e-12:
                 raise InputError(f"resume: the checkpoint {str(ck)!r} is at lam {lam:.6g}, past "
                                  f"this scene's load.target {target:.6g}; expected a target >= "
                                  f"{lam:.6g}")
     S = build_scene(scene, comm)
     if resume is not None:
-        meta = load_checkpoint(S, ck, record)
+        meta = load_checkpoint(S, ck)
     writer = RunWriter(S, outdir, record, xdmf=out["xdmf"],
                        extras=out["extras"], every=out["every"],
                        previous_steps=meta["steps"] if meta else (),

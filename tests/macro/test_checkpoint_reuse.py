@@ -41,7 +41,8 @@ def test_resume_with_reuse_continues_the_same_load_path(tmp_out):
     from fe2_dolfinx.scenes.runner import build_scene
     S = build_scene(_scene(), comm)
     load_checkpoint(S, tmp_out / "first")
-    want, got = first.setup.coupler.memory_arrays(0), S.coupler.memory_arrays(0)
+    want = first.setup.coupler.state_dict()[0]["records"]
+    got = S.coupler.state_dict()[0]["records"]
     assert sorted(want) == sorted(got) and "theta" in want
     for k in want:
         np.testing.assert_array_equal(got[k], want[k], err_msg=k)
