@@ -15,7 +15,7 @@ from . import _compat
 from .coupling import Coupler, Region, Timings, WorkOptions
 from .problem import Grip, MacroProblem
 from .quadrature import QuadratureRule
-from .solver import LoadPath, MacroSolver
+from .solver import LoadPath, MacroSolver, StallRule
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +163,8 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
               use_H: bool = False, quadrature_degree: int = 2, snes_options: dict | None = None,
               load_path: LoadPath = LoadPath(), prefix: str = "fe2_",
               warm_start: str = "latest",
-              q_tangent: bool = True, work: WorkOptions | None = None) -> FE2Setup:
+              q_tangent: bool = True, work: WorkOptions | None = None,
+              stall: StallRule = StallRule()) -> FE2Setup:
     """Wire an FE² run. Collective (every rank calls it with the same arguments apart from
     rank-local cell lists).
 
@@ -177,7 +178,8 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
         grips: displacement-controlled boundary parts.
         use_Q, use_H: include Q / the higher-order mode H.
         quadrature_degree: 2 -> 2x2 Gauss.
-        snes_options: PETSc options merged over the defaults.
+        snes_options: PETSc options (without prefix) merged over the defaults.
+        stall: the convergence test's stall rule.
         load_path: load stepping parameters.
         prefix: PETSc options prefix.
         warm_start: micro warm start policy (see :mod:`~fe2_dolfinx.macro.coupling`).
@@ -212,5 +214,5 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
     coupler = Coupler(u, rule, regs, msh.comm, use_Q=use_Q, use_H=use_H,
                       warm_start=warm_start, timings=timings, work=work)
     problem = MacroProblem(V, u, coupler, grips, q_tangent)
-    solver = MacroSolver(problem, load_path, snes_options, prefix)
+    solver = MacroSolver(problem, load_path, snes_options, prefix, stall)
     return FE2Setup(msh, V, u, rule, coupler, problem, solver)

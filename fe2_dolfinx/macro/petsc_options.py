@@ -19,8 +19,6 @@ from ._compat import PETSc
 
 __all__ = ["check_petsc_options"]
 
-#: options of ours, not PETSc's (the stall rule of MacroSolver)
-_OURS = ("stall_rtol", "stall_its")
 #: types that need code objects (a Python class or a shell context): never from a scene
 _CODE_TYPES = ("python", "shell")
 _count = itertools.count()
@@ -94,14 +92,14 @@ def check_petsc_options(options: dict, *, where: str = "scene.solver",
 
     Args:
         options: PETSc options without the prefix (as ``Scene.snes_options()`` gives them:
-            monitors as None, the stall rule's keys are skipped).
+            monitors as None).
         where: the scene table, for the message.
         parallel: the run has several ranks: the trial matrix is ``mpiaij`` (a factorisation
             package that works on one process only is refused then).
 
     Not collective (``COMM_SELF`` objects); monitors and views are not run in the trial.
     """
-    opts = {k: v for k, v in options.items() if k not in _OURS}
+    opts = dict(options)
     for key, cls, kind in (("snes_type", PETSc.SNES, "SNES"), ("ksp_type", PETSc.KSP, "KSP"),
                            ("pc_type", PETSc.PC, "PC")):
         if key in opts:

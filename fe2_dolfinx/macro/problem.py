@@ -146,7 +146,7 @@ class GripProblem:
             x.copy(_compat.petsc_vec(self.u))
             self.u.x.scatter_forward()
 
-    def F(self, snes, x, b) -> None:
+    def residual(self, snes, x, b) -> None:
         """Residual at ``x`` (stress only; NaN on every rank if a micro point failed on any).
         Collective.
 
@@ -186,7 +186,7 @@ class GripProblem:
             log.info("  micro failures at %d points: %s%s", len(pts), shown,
                      f"; and {more} more" if more > 0 else "")
 
-    def J(self, snes, x, A, P) -> None:
+    def jacobian(self, snes, x, A, P) -> None:
         """Jacobian at ``x`` from the tangent fields (BC rows/cols identity). Collective."""
         self._pull(x)
         ok = self.update(tangent=True)
@@ -288,7 +288,7 @@ class MacroProblem(GripProblem):
         before = self.coupler.stats.point_evaluations
         self._exact = True
         try:
-            self.F(snes, x, b)
+            self.residual(snes, x, b)
         finally:
             self._exact = False
         n = self.coupler.stats.point_evaluations - before

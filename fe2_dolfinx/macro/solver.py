@@ -12,10 +12,12 @@ from __future__ import annotations
 import logging
 import re
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..config import STALL_REASON, LoadPath, SNESOptions, StallRule
 from ..errors import LoadStepError
 from . import _compat
 from ._compat import PETSc
@@ -23,84 +25,14 @@ from .problem import MacroProblem
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LoadPath", "StepRecord", "MacroSolver", "DEFAULT_SNES_OPTIONS", "SNES_REASONS",
-           "STALL_REASON"]
+__all__ = ["LoadPath", "StallRule", "StepRecord", "MacroSolver", "DEFAULT_SNES_OPTIONS",
+           "SNES_REASONS", "STALL_REASON"]
 
 SNES_REASONS = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items()
                 if not k.startswith("_")}
 
-#: defaults under the solver's prefix; ``snes_linesearch_max_it`` small: each try is one micro
-#: sweep. Tolerances: rtol 1e-9 is ~sqrt(eps)*1e-1, well below any engineering need but
-#: reachable with the consistent tangent; stol 0 disables the step-length test (notes §4).
-#: ``stall_rtol``/``stall_its`` are ours, not PETSc's (see :class:`MacroSolver`).
-DEFAULT_SNES_OPTIONS = {
-    "snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_linesearch_max_it": 4,
-    "snes_rtol": 1e-9, "snes_atol": 1e-10, "snes_stol": 0.0, "snes_max_it": 20,
-    "ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-    "stall_rtol": 1e-5, "stall_its": 5,
-}
-#: the reason recorded for a step accepted by the stall rule (not a PETSc reason)
-STALL_REASON = "CONVERGED_STALL"
-
-
-@dataclass(frozen=True)
-class LoadPath:
-    """Load stepping parameters (fractions of the full load, lam in [0, 1]).
-
-    Attributes:
-        initial_step: first increment of lam.
-        min_step: smallest increment before giving up.
-        max_step: largest increment.
-        growth: factor applied to the increment after an easy step.
-        grow_below: a step is easy if SNES needed at most this many iterations.
-        cutback: factor applied to the increment after a failed step.
-        max_cutbacks: consecutive cut-backs allowed before giving up.
-        hold_after_cutback: after a step that converged only after cut-backs, keep its increment
-            for the next step instead of growing it: the failure showed the larger increment is
-            too far, and trying it again at once costs another failed sweep. (Measured on the
-            full-size scene-3 mixed sample from 24 % on, without it: a failed attempt before
-            almost every step, `docs/results.md`.) Growth resumes after the next easy step.
-        predictor: initial guess of a step. ``"extrapolate"`` (default): linear in lam from the
-            last two converged states (a secant: it follows the stiffening of a network better
-            than the tangent and costs nothing), the tangent predictor for the first step;
-            ``"tangent"``: one linear solve with the tangent at the last converged state for
-            the grip increment (one tangent sweep + one LU per step); ``"previous"``: the last
-            converged state with the new grip values (the whole grip move then lands in the
-            first element column, which a network RVE may not survive).
-        stops: loads in (0, 1) the path lands on exactly: an increment that would pass the next
-            stop is shortened to end on it (the increment itself is kept for the step after).
-            For outputs wanted at given strains (the paper's Fig. 7 at 10 / 20 / 30 %); without
-            stops a snapshot is taken at the first step at or past its load (12.75 % instead of
-            10 % with 3 % steps, `docs/results.md`).
-    """
-
-    initial_step: float = 0.1
-    min_step: float = 1e-4
-    max_step: float = 1.0
-    growth: float = 1.5
-    grow_below: int = 4
-    cutback: float = 0.5
-    max_cutbacks: int = 8
-    hold_after_cutback: bool = True
-    predictor: str = "extrapolate"
-    stops: tuple = ()
-
-    def __post_init__(self):
-        stops = tuple(sorted(float(x) for x in self.stops))
-        if any(not 0.0 < x < 1.0 for x in stops):
-            raise ValueError(f"LoadPath.stops: expected loads in (0, 1), got {list(self.stops)}")
-        object.__setattr__(self, "stops", stops)
-        if not 0 < self.min_step <= self.initial_step <= 1:
-            raise ValueError(f"LoadPath: expected 0 < min_step <= initial_step <= 1, got "
-                             f"min_step={self.min_step}, initial_step={self.initial_step}")
-        if not self.initial_step <= self.max_step:
-            raise ValueError(f"LoadPath: expected max_step >= initial_step, got {self.max_step}")
-        if not self.growth >= 1 or not 0 < self.cutback < 1:
-            raise ValueError(f"LoadPath: expected growth >= 1 and 0 < cutback < 1, got "
-                             f"growth={self.growth}, cutback={self.cutback}")
-        if self.predictor not in ("tangent", "extrapolate", "previous"):
-            raise ValueError(f"LoadPath.predictor: expected 'tangent', 'extrapolate' or "
-                             f"'previous', got {self.predictor!r}")
+#: the PETSc defaults under the solver's prefix (:class:`~fe2_dolfinx.config.SNESOptions`)
+DEFAULT_SNES_OPTIONS = SNESOptions().as_dict()
 
 
 @dataclass
@@ -179,18 +111,12 @@ class MacroSolver:
     Args:
         problem: the macro problem.
         path: load stepping parameters.
-        options: PETSc options (without prefix) merged over :data:`DEFAULT_SNES_OPTIONS`, and
-            the stall rule: from iteration ``stall_its`` on, |R| ≤ ``stall_rtol`` · |R₀| is
-            accepted too (reason ``CONVERGED_STALL`` in the record; 0 switches it off). With
-            network RVEs near buckling, points switch between equilibria from one macro
-            iterate to the next; the residual then saw-tooths at a floor instead of falling
-            (scene 3 at 11 × 11 / 550 fibrils: 32.5 → 42.5 %, from 39 to 1.2e-4 in 3
-            iterations, then 4e-6 … 8e-5 for 12 more, DIVERGED_MAX_IT and a cut-back, twice;
-            52.5 → 62.5 %, |R₀| 39, a floor of 2.5e-5 … 1.5e-4 from iteration 6 on, accepted
-            by a first rule of 1e-6 only at iteration 13). The floor is 1e-6 … 4e-6 |R₀|;
-            1e-5 sits above it. A residual of 1e-5 |R₀| changes the grip reactions by about
-            that much: ≤ 1e-5 of one step's residual, 1e-8 of the grip force there.
-        prefix: PETSc options prefix (distinct per solver object).
+        options: PETSc options (without prefix) merged over :data:`DEFAULT_SNES_OPTIONS`. They
+            are put into PETSc's options database under ``prefix`` only while this solver reads
+            them (set-up and each solve, where the factorisation reads its own) and removed
+            after, so no other PETSc object sees them.
+        prefix: PETSc options prefix (mandatory, distinct per solver object).
+        stall: the convergence test's stall rule (:class:`~fe2_dolfinx.config.StallRule`).
 
     Hooks: ``on_step`` callables ``f(solver, record)`` run after each accepted step;
     ``on_failure`` callables ``f(solver, message)`` run before :class:`LoadStepError` is raised
@@ -198,29 +124,28 @@ class MacroSolver:
     """
 
     def __init__(self, problem: MacroProblem, path: LoadPath = LoadPath(),
-                 options: dict | None = None, prefix: str = "fe2_"):
+                 options: dict | None = None, prefix: str = "fe2_",
+                 stall: StallRule = StallRule()):
         if not (isinstance(prefix, str) and re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*_", prefix)):
             # an empty prefix would put the options into PETSc's global database (every solver)
             raise ValueError(f"MacroSolver.prefix: expected a non-empty options prefix of "
                              f"letters, digits and _ ending with '_', got {prefix!r}")
+        ours = sorted(k for k in (options or {}) if k.startswith("stall_"))
+        if ours:
+            raise ValueError(f"MacroSolver.options: {ours} are not PETSc options; give the "
+                             f"stall rule as stall=StallRule(rtol=..., its=...)")
         self.problem, self.path, self.prefix = problem, path, prefix
         comm = problem.comm
         self.comm = comm
         self.options = dict(DEFAULT_SNES_OPTIONS)
         self.options.update(options or {})
-        self.stall_rtol = float(self.options.pop("stall_rtol"))
-        self.stall_its = int(self.options.pop("stall_its"))
-        if not (0.0 <= self.stall_rtol < 1.0 and self.stall_its >= 1):
-            raise ValueError(f"MacroSolver: expected 0 <= stall_rtol < 1 and stall_its >= 1, got "
-                             f"{self.stall_rtol}, {self.stall_its}")
-        opts = PETSc.Options()
-        for k, v in self.options.items():
-            opts[prefix + k] = v
+        self.stall = stall
         snes = PETSc.SNES().create(comm)
         snes.setOptionsPrefix(prefix)
-        snes.setFunction(problem.F, problem.b)
-        snes.setJacobian(problem.J, problem.A)
-        snes.setFromOptions()
+        snes.setFunction(problem.residual, problem.b)
+        snes.setJacobian(problem.jacobian, problem.A)
+        with self._petsc_options():
+            snes.setFromOptions()
         snes.setConvergenceTest(self._converged)
         self._stalled = False
         self._hist: list = []
@@ -238,6 +163,18 @@ class MacroSolver:
         self._lam_older = 0.0
         self._dlam: float | None = None
         self._step_offset = 0
+
+    @contextmanager
+    def _petsc_options(self):
+        """This solver's options in PETSc's database under its prefix, removed on leaving."""
+        opts = PETSc.Options()
+        for k, v in self.options.items():
+            opts[self.prefix + k] = v
+        try:
+            yield
+        finally:
+            for k in self.options:
+                opts.delValue(self.prefix + k)
 
     def history(self) -> dict:
         """The load path's memory after the last accepted step: ``u_older`` (the local
@@ -280,7 +217,8 @@ class MacroSolver:
         tm = prob.timings
         snap, t0 = tm.snapshot(), time.perf_counter()
         try:
-            self.snes.solve(None, self.x)
+            with self._petsc_options():      # the factorisation reads its options here
+                self.snes.solve(None, self.x)
             reason = self.snes.getConvergedReason()
         except PETSc.Error as exc:          # e.g. a factorisation failure (collective in PETSc)
             log.debug("SNES raised %s", exc)
@@ -338,7 +276,7 @@ class MacroSolver:
             return R.CONVERGED_FNORM_RELATIVE, False
         if stol > 0 and ynorm < stol * xnorm:
             return R.CONVERGED_SNORM_RELATIVE, False
-        if it >= self.stall_its and fnorm <= self.stall_rtol * self._f0:
+        if it >= self.stall.its and fnorm <= self.stall.rtol * self._f0:
             return R.CONVERGED_ITS, True
         return R.ITERATING, False
 
@@ -373,7 +311,8 @@ class MacroSolver:
             return
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(self.prefix)
-        ksp.setFromOptions()
+        with self._petsc_options():
+            ksp.setFromOptions()
         self.snes.setKSP(ksp)
         ksp.destroy()                       # the SNES holds its own reference
         if self.comm.rank == 0:
@@ -390,7 +329,7 @@ class MacroSolver:
         u.x.array[:] = u_old
         u.x.scatter_forward()
         x_old = _compat.petsc_vec(u).copy()
-        prob.J(self.snes, x_old, prob.A, prob.A)           # tangent at the converged state
+        prob.jacobian(self.snes, x_old, prob.A, prob.A)          # tangent at the converged state
         prob.set_bc_values(lam)
         b = x_old.duplicate()
         du = x_old.duplicate()
@@ -406,7 +345,8 @@ class MacroSolver:
         with tm("solve"):
             ksp.setOperators(prob.A)
             try:
-                ksp.solve(b, du)
+                with self._petsc_options():
+                    ksp.solve(b, du)
                 reason = ksp.getConvergedReason()
             except PETSc.Error as exc:
                 log.debug("tangent predictor: KSP raised %s", exc)
@@ -557,7 +497,7 @@ class MacroSolver:
         if rec.reason == STALL_REASON:
             log.info("  step %d accepted by the stall rule: |R| %.3e <= %.3g |R0| (%.3e) after "
                      "%d iterations, the residual no longer falling (micro points switching "
-                     "between equilibria)", rec.step, res, self.stall_rtol,
+                     "between equilibria)", rec.step, res, self.stall.rtol,
                      rec.residual_history[0] if rec.residual_history else float("nan"),
                      rec.snes_iterations)
 

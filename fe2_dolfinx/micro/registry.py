@@ -58,6 +58,7 @@ from .protocol import MicroModel
 log = logging.getLogger(__name__)
 
 __all__ = ["register_model", "create_model", "available_models", "build_network",
+           "network_settings",
            "model_provider", "list_models", "load_factory", "resolve_path_params",
            "refresh_plugins", "shadowed_plugins", "ModelProvider", "ENTRY_POINT_GROUP"]
 
@@ -420,14 +421,6 @@ def build_network(network=None, generate=None, clean=True, base_dir=None):
 MAX_FIBRILS = 100_000
 
 
-def _law_and_spring(alpha, beta, K, theta_barrier):
-    from .laws import AngularSpring, ExponentialLaw
-    return (ExponentialLaw(alpha=_p.real("alpha", alpha, 0.0, lo_open=True),
-                           beta=_p.real("beta", beta, 0.0, lo_open=True)),
-            AngularSpring(K=_p.real("K", K, 0.0),
-                          theta_barrier=_p.real("theta_barrier", theta_barrier, 0.0)))
-
-
 def _parse_cap(cap):
     if cap is None or cap is False or cap in ("none", "None"):
         return None
@@ -469,43 +462,82 @@ def _no_free_node(net, where="network"):
                          f"generate.fibrils >= 10), or the 'affine' model")
 
 
-def _network_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
-                     rotation="chord", cap="macro", cap_offset=0.05, theta_barrier=0.01,
-                     averaging_length=1.0, newton=None, q_form="objective", leave_saddles=False,
-                     solver="auto", backend="auto"):
+#: the network models' scene parameters: name -> check (``check(key, value) -> value``), by the
+#: object they configure. The defaults are those of the constructors (:class:`~.laws.
+#: ExponentialLaw`, :class:`~.laws.AngularSpring`, :class:`~.rve.NetworkRVE`,
+#: :class:`~.affine.AffineNetwork`): a parameter a scene leaves out is not passed at all.
+_LAW_PARAMS = {"alpha": lambda k, v: _p.real(k, v, 0.0, lo_open=True),
+               "beta": lambda k, v: _p.real(k, v, 0.0, lo_open=True)}
+_SPRING_PARAMS = {"K": lambda k, v: _p.real(k, v, 0.0),
+                  "theta_barrier": lambda k, v: _p.real(k, v, 0.0)}
+_RVE_PARAMS = {
+    "rotation": lambda k, v: _p.choice(k, v, ("chord", "energy", "none")),
+    "cap": lambda k, v: _parse_cap(v),
+    "cap_offset": lambda k, v: _p.real(k, v, 0.0, 10.0),
+    "averaging_length": lambda k, v: _p.real(k, v, 0.0, 1e6, lo_open=True),
+    "newton": lambda k, v: _newton_options(v),
+    "q_form": lambda k, v: _p.choice(k, v, ("objective", "paper")),
+    "leave_saddles": _p.flag,
+    "solver": lambda k, v: _p.choice(k, v, ("auto", "minimize", "newton", "stabilized")),
+    "backend": lambda k, v: _p.choice(k, v, ("auto", "numba", "numpy")),
+}
+#: accepted (checked, unused) by the affine model, so that a scene can switch a region between
+#: "network" and "affine" by changing the name only
+_AFFINE_UNUSED = ("rotation", "cap_offset", "newton")       # and K, theta_barrier
+
+
+def _given(params: dict, checks: dict) -> dict:
+    """The checked values of the ``params`` that ``checks`` knows (the others are left out)."""
+    return {k: checks[k](k, v) for k, v in params.items() if k in checks}
+
+
+def network_settings(params: dict) -> dict:
+    """The network model's settings from scene parameters, checked, with
+    :class:`~.rve.NetworkRVE`'s defaults (and the laws') where a parameter is not given: ``law``,
+    ``angular`` and every key of the RVE (``rotation``, ``cap``, ...). Keys that are not the
+    model's settings (``network``, ``generate``, ``clean``) are ignored. For the whole-network
+    reference, which takes the scene's network region as it is."""
+    from dataclasses import fields as dc_fields
+
+    from .laws import AngularSpring, ExponentialLaw
     from .rve import NetworkRVE
 
+    defaults = {f.name: (f.default_factory() if callable(f.default_factory) else f.default)
+                for f in dc_fields(NetworkRVE)}
+    out = {k: defaults[k] for k in _RVE_PARAMS}
+    out.update(_given(params, _RVE_PARAMS))
+    out["law"] = ExponentialLaw(**_given(params, _LAW_PARAMS))
+    out["angular"] = AngularSpring(**_given(params, _SPRING_PARAMS))
+    return out
+
+
+def _network_factory(network=None, generate=None, clean=True, **params):
+    from .laws import AngularSpring, ExponentialLaw
+    from .rve import NetworkRVE
+
+    _check_keys("network model", params, {**_LAW_PARAMS, **_SPRING_PARAMS, **_RVE_PARAMS})
+    law, spring = _given(params, _LAW_PARAMS), _given(params, _SPRING_PARAMS)
+    rve = _given(params, _RVE_PARAMS)
     net, _ = build_network(network, generate, clean)
     _no_free_node(net)
-    law, spring = _law_and_spring(alpha, beta, K, theta_barrier)
-    return NetworkRVE(net, law=law, angular=spring,
-                      rotation=_p.choice("rotation", rotation, ("chord", "energy", "none")),
-                      cap=_parse_cap(cap), cap_offset=_p.real("cap_offset", cap_offset, 0.0, 10.0),
-                      averaging_length=_p.real("averaging_length", averaging_length, 0.0, 1e6,
-                                               lo_open=True),
-                      newton=_newton_options(newton),
-                      q_form=_p.choice("q_form", q_form, ("objective", "paper")),
-                      leave_saddles=_p.flag("leave_saddles", leave_saddles),
-                      solver=_p.choice("solver", solver, ("auto", "minimize", "newton")),
-                      backend=_p.choice("backend", backend, ("auto", "numba", "numpy")))
+    return NetworkRVE(net, law=ExponentialLaw(**law), angular=AngularSpring(**spring), **rve)
 
 
-def _affine_factory(network=None, generate=None, clean=True, alpha=40.0, beta=6.0, K=0.0,
-                    rotation="chord", cap="none", cap_offset=0.05, theta_barrier=0.01,
-                    averaging_length=1.0, newton=None):
-    # K, rotation, cap_offset, theta_barrier and newton are accepted (and unused) so that a scene
-    # can switch a region between "network" and "affine" by changing the name only.
+def _affine_factory(network=None, generate=None, clean=True, **params):
     from .affine import AffineNetwork
+    from .laws import ExponentialLaw
 
+    used = ("cap", "averaging_length")
+    _check_keys("affine model", params, {**_LAW_PARAMS, **_SPRING_PARAMS,
+                                         **{k: _RVE_PARAMS[k] for k in used + _AFFINE_UNUSED}})
+    law = _given(params, _LAW_PARAMS)
+    _given(params, _SPRING_PARAMS)                                  # checked, unused
+    rest = _given(params, {k: _RVE_PARAMS[k] for k in used + _AFFINE_UNUSED})
     net, _ = build_network(network, generate, clean)
-    c = _parse_cap(cap)
-    law, _ = _law_and_spring(alpha, beta, K, theta_barrier)        # checks the unused ones too
-    _p.choice("rotation", rotation, ("chord", "energy", "none"))
-    _p.real("cap_offset", cap_offset, 0.0, 10.0)
-    _newton_options(newton)
-    return AffineNetwork(net, law=law, cap=None if c == "macro" else c,
-                         averaging_length=_p.real("averaging_length", averaging_length, 0.0, 1e6,
-                                                  lo_open=True))
+    kw = {k: rest[k] for k in used if k in rest}
+    if kw.get("cap") == "macro":            # the macro stretch cap is the network model's
+        kw["cap"] = None
+    return AffineNetwork(net, law=ExponentialLaw(**law), **kw)
 
 
 def _neo_hookean_factory(**params):

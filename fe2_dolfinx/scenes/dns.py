@@ -134,11 +134,12 @@ def dns_from_scene(scene: Scene, *, seed: int | None = None, backend: str | None
 
     from ..micro.dns import DNS_NEWTON, DNSLoadPath, SampleGrip, WholeNetwork, build_sample
     from ..micro.equilibrium import NewtonOptions
-    from ..micro.registry import _law_and_spring, _parse_cap
+    from ..micro.registry import network_settings
     reg = _region(scene)
     p = {k: v for k, v in reg["params"].items() if k in _USED}
     gen = dict(p["generate"])
-    ell = float(p.get("averaging_length", 1.0))
+    st = network_settings(p)          # checked, the network model's defaults filled in
+    ell = st["averaging_length"]
     size_mm = np.asarray(scene.tables["mesh"]["size"], float)
     size = tuple(round(float(v), 12) for v in size_mm / ell)
     grips = []
@@ -175,19 +176,14 @@ def dns_from_scene(scene: Scene, *, seed: int | None = None, backend: str | None
         dens = dens * (rho_rve / rho) ** 2
     (net, which, report), _, dens = best
     t_gen = time.perf_counter() - t0
-    law, spring = _law_and_spring(p.get("alpha", 40.0), p.get("beta", 6.0), p.get("K", 0.0),
-                                  p.get("theta_barrier", 0.01))
     newton = dict(p.get("newton") or {})
     bad = sorted(set(newton) - {f.name for f in fields(NewtonOptions)})
     if bad:
         raise SceneError(f"scene.regions[0].params.newton: unknown key(s) {bad}")
-    cap = _parse_cap(p.get("cap", "macro"))
-    model = WholeNetwork(net, which, grips, law=law, angular=spring,
-                         rotation=p.get("rotation", "chord"), cap=cap,
-                         cap_offset=float(p.get("cap_offset", 0.05)),
+    model = WholeNetwork(net, which, grips, law=st["law"], angular=st["angular"],
+                         rotation=st["rotation"], cap=st["cap"], cap_offset=st["cap_offset"],
                          newton=NewtonOptions(**{**DNS_NEWTON, **newton}),
-                         solver=p.get("solver", "auto"),
-                         backend=backend or p.get("backend", "auto"))
+                         solver=st["solver"], backend=backend or st["backend"])
     ld = scene.tables["load"]
     path = DNSLoadPath(target=ld["target"], initial_step=ld["initial_step"],
                        min_step=ld["min_step"], max_step=ld["max_step"], growth=ld["growth"],

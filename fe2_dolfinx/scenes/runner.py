@@ -91,7 +91,6 @@ def build_scene(scene: Scene, comm):
     from ..macro.coupling import WorkOptions
     from ..macro.problem import Grip
     from ..macro.quadrature import QuadratureRule
-    from ..macro.solver import LoadPath
 
     from ..macro.collective import together
     from ..macro.petsc_options import check_petsc_options
@@ -124,11 +123,10 @@ def build_scene(scene: Scene, comm):
                          f"select = \"rest\")")
     grips = [Grip(bc["name"], _facets(scene, msh, ft, names, bc, i), tuple(bc["displacement"]))
              for i, bc in enumerate(scene.bcs)]
-    ld = dict(scene.tables["load"])
-    ld.pop("target")
     S = build_fe2(msh, regions, grips, use_Q=phys["use_Q"], use_H=phys["higher_order"],
                   quadrature_degree=phys["quadrature_degree"],
-                  snes_options=scene.snes_options(), load_path=LoadPath(**ld),
+                  snes_options=scene.snes_options(), load_path=scene.load_path(),
+                  stall=scene.stall_rule(),
                   prefix=scene.tables["solver"]["prefix"], warm_start=phys["warm_start"],
                   work=WorkOptions(**scene.tables["work"]))
     return S

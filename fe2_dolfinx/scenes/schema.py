@@ -8,6 +8,7 @@ keys. Standard library only.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
 import re
@@ -15,7 +16,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import SceneError
+from ..config import LoadPath, SNESOptions, StallRule
+from ..errors import InputError, SceneError
 
 log = logging.getLogger(__name__)
 
@@ -108,20 +110,6 @@ def _pair(where, v, item):
     return [item(f"{where}[{i}]", x) for i, x in enumerate(v)]
 
 
-def _stops(where, v):
-    """Loads the path lands on (``LoadPath.stops``): numbers strictly between 0 and 1."""
-    if not isinstance(v, list):
-        raise SceneError(f"{where}: expected a list of loads in (0, 1), got {v!r}")
-    out = []
-    for i, x in enumerate(v):
-        x = _num(f"{where}[{i}]", x)
-        if not 0.0 < x < 1.0:
-            raise SceneError(f"{where}[{i}]: expected a load in (0, 1) (the target itself is "
-                             f"always reached), got {x!r}")
-        out.append(x)
-    return sorted(out)
-
-
 def _table(where, v):
     if not isinstance(v, dict):
         raise SceneError(f"{where}: expected a table, got {v!r}")
@@ -130,6 +118,33 @@ def _table(where, v):
 
 def _choice(*choices):
     return lambda w, v: _str(w, v, choices)
+
+
+def _scene_check(check):
+    """A :mod:`fe2_dolfinx.config` field check raising :class:`SceneError` (lists for tuples,
+    as TOML has them)."""
+    def wrapped(where, v):
+        try:
+            out = check(where, v)
+        except SceneError:
+            raise
+        except InputError as exc:
+            raise SceneError(str(exc)) from None
+        return list(out) if isinstance(out, tuple) else out
+    return wrapped
+
+
+def _fields_table(cls, prefix: str = "", checks: dict | None = None) -> dict:
+    """Schema entries ``prefix + name -> (check, default)`` of a config dataclass's fields:
+    each default and check written once, in :mod:`fe2_dolfinx.config` (``checks`` supplies
+    one for a field without its own)."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        check = f.metadata.get("check")
+        check = _scene_check(check) if check is not None else (checks or {})[f.name]
+        default = list(f.default) if isinstance(f.default, tuple) else f.default
+        out[prefix + f.name] = (check, default)
+    return out
 
 
 # ---------------------------------------------------------------------- PETSc options
@@ -185,12 +200,11 @@ PETSC_OPTIONS = {
     "pc_factor_shift_type": _choice("none", "nonzero", "positive_definite", "inblocks"),
     "ksp_norm_type": _choice("none", "preconditioned", "unpreconditioned", "natural"),
     # tolerances and counts
-    "snes_rtol": _TOL, "snes_atol": _ABS, "snes_stol": _TOL,
     "snes_divergence_tolerance": _nums(-1.0, 1e300),
-    "snes_max_it": _ints(1, 10_000), "snes_max_funcs": _ints(1, _INT32),
+    "snes_max_funcs": _ints(1, _INT32),
     "snes_max_fail": _ints(0, 10_000), "snes_max_linear_solve_fail": _ints(0, 10_000),
     "snes_lag_jacobian": _ints(-2, 10_000), "snes_lag_preconditioner": _ints(-2, 10_000),
-    "snes_linesearch_max_it": _ints(1, 1000), "snes_linesearch_order": _ints(1, 3),
+    "snes_linesearch_order": _ints(1, 3),
     "snes_linesearch_damping": _nums(0.0, 1e3, lo_open=True),
     "snes_linesearch_minlambda": _TOL, "snes_linesearch_maxstep": _nums(0.0, 1e300, lo_open=True),
     "snes_linesearch_rtol": _TOL, "snes_linesearch_atol": _ABS, "snes_linesearch_ltol": _TOL,
@@ -203,6 +217,9 @@ PETSC_OPTIONS = {
     **{k: _monitor for k in ("snes_monitor", "snes_converged_reason", "snes_linesearch_monitor",
                              "snes_view", "ksp_monitor", "ksp_monitor_true_residual",
                              "ksp_converged_reason", "ksp_view")},
+    # the solver's defaults with their own checks (fe2_dolfinx.config.SNESOptions)
+    **{f.name: _scene_check(f.metadata["check"]) for f in dataclasses.fields(SNESOptions)
+       if "check" in f.metadata},
 }
 #: MUMPS controls allowed as ``mat_mumps_icntl_N`` / ``mat_mumps_cntl_N``
 _MUMPS_ICNTL = {4, 6, 7, 8, 10, 11, 12, 13, 14, 23, 24, 25, 28, 29, 35, 36, 38}
@@ -282,16 +299,7 @@ SCHEMA = {
     },
     "load": {
         "target": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 1.0),
-        "initial_step": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 0.1),
-        "min_step": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 1e-4),
-        "max_step": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 1.0),
-        "growth": (lambda w, v: _num(w, v, 1.0, 10.0), 1.5),
-        "grow_below": (_ints(0, 10_000), 4),
-        "cutback": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=True), 0.5),
-        "max_cutbacks": (_ints(0, 10_000), 8),
-        "hold_after_cutback": (_bool, True),
-        "predictor": (_choice("tangent", "extrapolate", "previous"), "extrapolate"),
-        "stops": (_stops, []),
+        **_fields_table(LoadPath),
     },
     "physics": {
         "use_Q": (_bool, False),
@@ -301,18 +309,8 @@ SCHEMA = {
     },
     "solver": {
         "prefix": (_prefix, "fe2_"),
-        "snes_type": (PETSC_OPTIONS["snes_type"], "newtonls"),
-        "snes_linesearch_type": (PETSC_OPTIONS["snes_linesearch_type"], "bt"),
-        "snes_linesearch_max_it": (PETSC_OPTIONS["snes_linesearch_max_it"], 4),
-        "snes_rtol": (PETSC_OPTIONS["snes_rtol"], 1e-9),
-        "snes_atol": (PETSC_OPTIONS["snes_atol"], 1e-10),
-        "snes_stol": (PETSC_OPTIONS["snes_stol"], 0.0),
-        "snes_max_it": (PETSC_OPTIONS["snes_max_it"], 20),
-        "stall_rtol": (lambda w, v: _num(w, v, 0.0, 1.0, lo_open=False), 1e-5),
-        "stall_its": (_ints(1, 10_000), 5),
-        "ksp_type": (PETSC_OPTIONS["ksp_type"], "preonly"),
-        "pc_type": (PETSC_OPTIONS["pc_type"], "lu"),
-        "pc_factor_mat_solver_type": (PETSC_OPTIONS["pc_factor_mat_solver_type"], "mumps"),
+        **_fields_table(SNESOptions, checks=PETSC_OPTIONS),
+        **_fields_table(StallRule, prefix="stall_"),
         "petsc_options": (_petsc_table, {}),
     },
     "work": {
@@ -431,14 +429,28 @@ class Scene:
         except OSError:
             return False
 
+    def load_path(self) -> LoadPath:
+        """The ``[load]`` table's load stepping (all but ``target``)."""
+        ld = dict(self.tables["load"])
+        ld.pop("target")
+        return LoadPath(**ld)
+
+    def stall_rule(self) -> StallRule:
+        """The ``[solver]`` table's ``stall_*`` keys."""
+        s = self.tables["solver"]
+        return StallRule(**{f.name: s["stall_" + f.name] for f in dataclasses.fields(StallRule)})
+
     def snes_options(self) -> dict:
-        """The PETSc options (without prefix) and the stall rule, as MacroSolver takes them.
+        """The PETSc options (without prefix) as MacroSolver takes them (not the stall rule:
+        :meth:`stall_rule`).
 
         Monitors and views (``snes_monitor = true``) become options without a value (PETSc's
         default viewer, the standard output); ``false`` ones are left out.
         """
         s = dict(self.tables["solver"])
         s.pop("prefix")
+        for f in dataclasses.fields(StallRule):
+            s.pop("stall_" + f.name)
         extra = s.pop("petsc_options")
         s.update(extra)
         for k in [k for k, check in PETSC_OPTIONS.items() if check is _monitor and k in s]:
@@ -478,10 +490,11 @@ def parse_scene(raw: dict, path: Path | None = None, *, create_models: bool = Tr
     if nx * ny > LIMITS["cells"]:
         raise SceneError(f"scene.mesh.divisions: expected at most {LIMITS['cells']} cells "
                          f"(nx * ny), got {nx} x {ny} = {nx * ny}")
-    ld = tables["load"]
-    if not ld["min_step"] <= ld["initial_step"] <= ld["max_step"]:
-        raise SceneError(f"scene.load: expected min_step <= initial_step <= max_step, got "
-                         f"{ld['min_step']}, {ld['initial_step']}, {ld['max_step']}")
+    for table, make in (("load", Scene.load_path), ("solver", Scene.stall_rule)):
+        try:                            # the checks across fields of the config dataclasses
+            make(Scene(raw, path, tables, [], []))
+        except InputError as exc:
+            raise SceneError(f"scene.{table}: {exc}") from None
     if tables["work"]["reuse_factor"] >= 1.0:
         raise SceneError(f"scene.work.reuse_factor: expected a number in (0, 1), got "
                          f"{tables['work']['reuse_factor']}")

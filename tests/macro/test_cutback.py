@@ -22,7 +22,7 @@ from fe2_dolfinx.macro.reference import NeoHookeanUFLProblem  # noqa: E402
 from fe2_dolfinx.macro.solver import LoadPath, MacroSolver  # noqa: E402
 from fe2_dolfinx.micro.analytic import NeoHookean  # noqa: E402
 from fe2_dolfinx.micro.protocol import ArrayState  # noqa: E402
-from macro_helpers import TIGHT, setup_strip  # noqa: E402
+from macro_helpers import NO_STALL, TIGHT, setup_strip  # noqa: E402
 
 pytestmark = pytest.mark.mpi
 
@@ -57,7 +57,8 @@ def test_cutback_recovers_and_matches_reference():
     # the rollback left no trace: the answer equals the plain UFL solve at the same load
     u = fem.Function(S.V)
     ref = MacroSolver(NeoHookeanUFLProblem(S.V, u, S.problem.grips, S.rule, 1.0, 2.0),
-                      LoadPath(initial_step=0.25), dict(TIGHT), prefix="cutref_")
+                      LoadPath(initial_step=0.25), dict(TIGHT), prefix="cutref_",
+                      stall=NO_STALL)
     rr = ref.solve()[-1]
     np.testing.assert_allclose(recs[-1].reactions["right"], rr.reactions["right"], rtol=1e-10,
                                atol=1e-12)
@@ -155,7 +156,7 @@ def test_the_path_lands_on_its_stops():
     got = loads[(0.3, 2 / 3)]
     assert 0.3 in got and 2 / 3 in got                 # exactly: snapshots compare loads
     assert got == pytest.approx([0.25, 0.3, 0.55, 2 / 3, 0.9166666666666667, 1.0])
-    with pytest.raises(ValueError, match=r"LoadPath.stops: expected loads in \(0, 1\), got \[1.0\]"):
+    with pytest.raises(ValueError, match=r"LoadPath.stops\[0\]: expected a load in \(0, 1\)"):
         LoadPath(stops=(1.0,))
 
 

@@ -12,7 +12,7 @@ from mpi4py import MPI  # noqa: E402
 from fe2_dolfinx.macro.reference import NeoHookeanUFLProblem  # noqa: E402
 from fe2_dolfinx.macro.solver import LoadPath, MacroSolver  # noqa: E402
 from fe2_dolfinx.micro.analytic import NeoHookean  # noqa: E402
-from macro_helpers import TIGHT, setup_strip, strip_grips  # noqa: E402
+from macro_helpers import NO_STALL, TIGHT, setup_strip, strip_grips  # noqa: E402
 
 pytestmark = pytest.mark.mpi
 MU, LAM = 1.0, 2.0
@@ -21,7 +21,8 @@ MU, LAM = 1.0, 2.0
 def _reference(S, grips, q0=None, prefix="ref_"):
     u = fem.Function(S.V)
     prob = NeoHookeanUFLProblem(S.V, u, grips, S.rule, MU, LAM, q0=q0)
-    solver = MacroSolver(prob, LoadPath(initial_step=0.25), dict(TIGHT), prefix=prefix)
+    solver = MacroSolver(prob, LoadPath(initial_step=0.25), dict(TIGHT), prefix=prefix,
+                         stall=NO_STALL)
     recs = solver.solve()
     return u, recs
 

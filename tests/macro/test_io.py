@@ -15,7 +15,7 @@ from fe2_dolfinx.macro.build import build_fe2, rectangle  # noqa: E402
 from fe2_dolfinx.macro.io import RunWriter  # noqa: E402
 from fe2_dolfinx.macro.solver import LoadPath  # noqa: E402
 from fe2_dolfinx.micro.analytic import NeoHookean  # noqa: E402
-from macro_helpers import TIGHT  # noqa: E402
+from macro_helpers import NO_STALL, TIGHT  # noqa: E402
 from test_patch import patch_grips, single_point_uniaxial  # noqa: E402
 
 pytestmark = pytest.mark.mpi
@@ -26,7 +26,7 @@ def test_outputs_of_a_homogeneous_run(tmp_out):
     model = NeoHookean(1.0, 2.0, q0=(0.0, 0.0))
     msh = rectangle(comm, (3.0, 5.0), (3, 5))
     S = build_fe2(msh, [("all", model, None)], patch_grips(msh, 0.6), use_Q=True,
-                  snes_options=dict(TIGHT), load_path=LoadPath(initial_step=0.5), prefix="io_")
+                  snes_options=dict(TIGHT), stall=NO_STALL, load_path=LoadPath(initial_step=0.5), prefix="io_")
     w = RunWriter(S, tmp_out, {"name": "io-test"}, xdmf=True, extras=True)
     S.solver.on_step.append(w.on_step)
     recs = S.solver.solve()
@@ -70,7 +70,7 @@ def test_unstable_points_are_counted_per_step(tmp_out):
     model = _FlagsUnstable(1.0, 2.0, q0=(0.0, 0.0))
     msh = rectangle(comm, (3.0, 5.0), (2, 2))
     S = build_fe2(msh, [("all", model, None)], patch_grips(msh, 0.6), use_Q=False,
-                  snes_options=dict(TIGHT), load_path=LoadPath(initial_step=0.1, max_step=0.1),
+                  snes_options=dict(TIGHT), stall=NO_STALL, load_path=LoadPath(initial_step=0.1, max_step=0.1),
                   prefix="io_unstable_")
     w = RunWriter(S, tmp_out, {"name": "io-unstable"}, xdmf=False, extras=False)
     S.solver.on_step.append(w.on_step)

@@ -32,9 +32,9 @@ def fd_check(S, h=1e-6, amp=0.08):
     _compat.petsc_vec(tmp).copy(d)
     _compat.set_bc(d, prob.bcs, None, 0.0)   # direction vanishes on the grip dofs
     bp, bm, Kd = x.duplicate(), x.duplicate(), x.duplicate()
-    prob.F(None, x + h * d, bp)
-    prob.F(None, x - h * d, bm)
-    prob.J(None, x, prob.A, prob.A)
+    prob.residual(None, x + h * d, bp)
+    prob.residual(None, x - h * d, bm)
+    prob.jacobian(None, x, prob.A, prob.A)
     prob.A.mult(d, Kd)
     fd = (bp - bm) / (2 * h)
     return (fd - Kd).norm() / Kd.norm()

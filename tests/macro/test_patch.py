@@ -19,7 +19,7 @@ from fe2_dolfinx.macro.problem import Grip  # noqa: E402
 from fe2_dolfinx.macro.solver import LoadPath  # noqa: E402
 from fe2_dolfinx.micro.analytic import NeoHookean  # noqa: E402
 from fe2_dolfinx.micro.protocol import Kinematics, Want  # noqa: E402
-from macro_helpers import TIGHT  # noqa: E402
+from macro_helpers import NO_STALL, TIGHT  # noqa: E402
 
 pytestmark = pytest.mark.mpi
 
@@ -43,7 +43,7 @@ def patch_grips(msh, d):
 
 def run_patch(comm, model, size=(3.0, 5.0), div=(3, 5), d=0.6, prefix="patch_", **kw):
     msh = rectangle(comm, size, div)
-    S = build_fe2(msh, [("all", model, None)], patch_grips(msh, d), snes_options=dict(TIGHT),
+    S = build_fe2(msh, [("all", model, None)], patch_grips(msh, d), snes_options=dict(TIGHT), stall=NO_STALL,
                   load_path=LoadPath(initial_step=0.5), prefix=prefix, **kw)
     recs = S.solver.solve()
     return S, recs

@@ -17,7 +17,7 @@ pytest.importorskip("dolfinx")
 from mpi4py import MPI  # noqa: E402
 
 from fe2_dolfinx.errors import LoadStepError  # noqa: E402
-from fe2_dolfinx.macro.solver import STALL_REASON, LoadPath  # noqa: E402
+from fe2_dolfinx.macro.solver import STALL_REASON, LoadPath, StallRule  # noqa: E402
 from fe2_dolfinx.micro.analytic import NeoHookean  # noqa: E402
 from fe2_dolfinx.micro.protocol import ArrayState  # noqa: E402
 from macro_helpers import setup_strip  # noqa: E402
@@ -51,7 +51,7 @@ OPTS = {"snes_rtol": 1e-14, "snes_atol": 1e-16, "snes_max_it": 12}
 def test_stall_rule_accepts_a_saw_tooth_residual():
     S = setup_strip(MPI.COMM_WORLD, Jittery(), ux=0.3, prefix="st_",
                     path=LoadPath(initial_step=1.0, max_cutbacks=0),
-                    snes_options=dict(OPTS, stall_rtol=1e-6, stall_its=5))
+                    snes_options=dict(OPTS), stall=StallRule(rtol=1e-6, its=5))
     rec = S.solver.solve()[-1]
     assert rec.reason == STALL_REASON and rec.load == 1.0 and rec.cutbacks == 0
     h = rec.residual_history
@@ -62,7 +62,7 @@ def test_stall_rule_accepts_a_saw_tooth_residual():
 def test_without_the_stall_rule_the_same_step_fails():
     S = setup_strip(MPI.COMM_WORLD, Jittery(), ux=0.3, prefix="st0_",
                     path=LoadPath(initial_step=1.0, max_cutbacks=0),
-                    snes_options=dict(OPTS, stall_rtol=0.0))
+                    snes_options=dict(OPTS), stall=StallRule(rtol=0.0))
     with pytest.raises(LoadStepError, match="DIVERGED_MAX_IT"):
         S.solver.solve()
 
