@@ -183,7 +183,8 @@ def build_fe2(msh, regions: list[tuple], grips: list[Grip], *, use_Q: bool = Fal
         load_path: load stepping parameters.
         prefix: PETSc options prefix.
         warm_start: micro warm start policy (see :mod:`~fe2_dolfinx.macro.coupling`).
-        q_tangent: include Q's tangent in the Jacobian (False: convergence studies only).
+        q_tangent: include Q's tangent in the Jacobian. False is an experimental switch for
+            the convergence comparison of ``tests/macro/test_network_fe2.py`` only.
         work: micro work options (reuse, sharing, balancing; :class:`~.coupling.WorkOptions`).
     """
     _compat.quiet_jit_logging()

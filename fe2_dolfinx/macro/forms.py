@@ -69,8 +69,9 @@ def residual_form(u, v, fields: dict, rule: QuadratureRule):
 def jacobian_form(du, v, fields: dict, rule: QuadratureRule, q_tangent: bool = True):
     """K(du; v) from the tangent fields present in ``fields`` (see module docstring).
 
-    ``q_tangent=False`` leaves out the dQ/dF and dQ/dH terms (an inconsistent Jacobian, kept
-    only to measure what Q's tangent does to Newton convergence).
+    ``q_tangent=False`` leaves out the dQ/dF and dQ/dH terms: an experimental switch (an
+    inconsistent Jacobian), kept only to measure what Q's tangent does to Newton convergence
+    (``tests/macro/test_network_fe2.py``).
     """
     i, J, k, L, M = ufl.indices(5)
     gdu, gv = ufl.grad(du), ufl.grad(v)

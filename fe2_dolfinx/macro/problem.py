@@ -240,7 +240,8 @@ class MacroProblem(GripProblem):
         u: displacement Function on V.
         coupler: the micro coupling (owns the quadrature fields).
         grips: the displacement-controlled boundary parts.
-        q_tangent: include Q's tangent in the Jacobian (False only for convergence studies).
+        q_tangent: include Q's tangent in the Jacobian (False: an experimental switch, used by
+            the convergence comparison of ``tests/macro/test_network_fe2.py`` only).
 
     Collective: construction.
     """

@@ -155,7 +155,9 @@ class NetworkRVE:
             columns only (a third of the state) and moves the free nodes affinely with a
             change of H: measured on the tiny Case-3 wound scene, that poorer guess sends
             Newton to other (buckled) equilibria and into fall-backs (10× slower), so it is
-            only for RVEs driven by F alone or where memory matters more.
+            only for RVEs driven by F alone or where memory matters more. An experimental
+            switch: ``tests/micro/test_condense.py`` compares the two guesses; no scene sets
+            it.
         batch_size: points evaluated together (bounds memory; see :meth:`evaluate`); None
             (default): ``BATCH_SIZE`` of the backend (64 for the reference, whose vectorised
             assembly holds ~1 MB of local matrices per 500-fibril point; 256 for the compiled
