@@ -23,8 +23,9 @@
 #   (``rve_closeups_stepNNNN.png``).
 #
 # The paper-resolution scene is ``fe2_dolfinx/scenes/case2.toml`` (``--full``). This script's
-# default is a **reduced** size that finishes in a few minutes on 2 cores (mesh, fibrils and the
-# rotation model below; each one is a flag); ``--tiny`` is the test size. Nothing is tuned toward
+# default is the **reduced** size ``case2_reduced.toml``, which finishes in a few minutes on 2
+# cores; ``--tiny`` (``case2_tiny.toml``) is the test size. The three are packaged scene files
+# (``fe2 run case2_tiny`` runs the same scene without the snapshots). Nothing is tuned toward
 # the paper's picture: the choices and their reasons are in ``docs/results.md``.
 #
 # Run: ``mpirun -n 2 .venv/bin/python demos/demo_case2.py [--tiny|--full] [--out DIR]``
@@ -37,29 +38,22 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+import fe2_dolfinx.scenes
+
+#: the packaged scene files
+SCENES = Path(fe2_dolfinx.scenes.__file__).resolve().parent
 
 #: loads of the deformed-micromesh snapshots before the end (the paper's 1/3 and 2/3 of the
 #: extension: 10 / 20 % in Case 3, 0.5 / 1 mm in Case 2); the load path lands on them exactly
 #: (``load.stops``), so the drawings are at these strains and not at the first step past them
 SNAPSHOT_LOADS = (1 / 3, 2 / 3)
-#: size presets: mesh divisions, fibrils, extension (mm), rotation model, load steps
-PRESETS = {
-    "tiny": dict(mesh=[2, 2], fibrils=40, extension=0.3, rotation="energy", K=0.005,
-                 initial_step=0.25, max_step=0.5),
-    "reduced": dict(mesh=[2, 3], fibrils=60, extension=1.5, rotation="energy", K=0.005,
-                    initial_step=0.05, max_step=0.1),
-    "full": dict(mesh=[9, 15], fibrils=500, extension=1.5, rotation="chord", K=0.005,
-                 initial_step=0.02, max_step=0.05),
-}
+#: the scene file of each size
+SCENE_FILES = {"tiny": "case2_tiny.toml", "reduced": "case2_reduced.toml", "full": "case2.toml"}
 
 
 def parse(argv=None):
@@ -70,7 +64,7 @@ def parse(argv=None):
     p.add_argument("--out", default=None, help="output folder (default out_demo_case2[_tiny|_full])")
     p.add_argument("--mesh", type=int, nargs=2, default=None, metavar=("NX", "NY"))
     p.add_argument("--fibrils", type=int, default=None)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=None, help="micromesh generator seed")
     p.add_argument("--K", type=float, default=None, help="rotational stiffness")
     p.add_argument("--rotation", choices=("chord", "energy"), default=None)
     p.add_argument("--extension", type=float, default=None, help="grip displacement (mm)")
@@ -93,41 +87,46 @@ def parse(argv=None):
 
 # ## The scene
 #
-# The packaged ``case2.toml`` holds the paper's inputs; the reduced and tiny sizes are that file
-# with a few ``--set`` style overrides (mesh, fibrils, extension, rotation model), so the run
-# record (``run.json``) says exactly what ran.
+# The scene file of the chosen size, with the command line's choices (mesh, fibrils, extension,
+# rotation model, ...) set in the scene's table before it is validated, so the run record
+# (``run.json``) says exactly what ran; ``--set KEY=VALUE`` reaches any other key.
 
 # +
-def scene_overrides(a) -> tuple[str, list]:
-    size = "tiny" if a.tiny else "full" if a.full else "reduced"
-    pr = dict(PRESETS[size])
-    for k in ("mesh", "fibrils", "K", "rotation", "extension"):
-        if getattr(a, k) is not None:
-            pr[k] = getattr(a, k)
-    ov = [f"mesh.divisions=[{pr['mesh'][0]},{pr['mesh'][1]}]",
-          f"regions[0].params.generate={{ fibrils = {pr['fibrils']}, kappa = 0.3, "
-          f"mean_angle = 88.0, seed = {a.seed} }}",
-          f"bcs[1].displacement=[{pr['extension']},0.0]",
-          f"load.initial_step={pr['initial_step']}", f"load.max_step={pr['max_step']}",
-          f"load.stops=[{SNAPSHOT_LOADS[0]!r},{SNAPSHOT_LOADS[1]!r}]",
-          f"scene.name=\"case2_{size}\""]
+def scene_changes(raw: dict, a) -> list[str]:
+    """Set the command line's choices in the scene table ``raw`` (in place).
+
+    Returns:
+        The changes as ``key = value`` lines, for the demo's summary.
+    """
+    reg = raw["regions"][0]
+    params = reg["params"]
+    changes = []
+
+    def put(table: dict, key: str, value, name: str) -> None:
+        table[key] = value
+        changes.append(f"{name} = {value!r}")
+
+    if a.mesh is not None:
+        put(raw["mesh"], "divisions", list(a.mesh), "mesh.divisions")
+    for key, value in (("fibrils", a.fibrils), ("seed", a.seed)):
+        if value is not None:
+            put(params["generate"], key, value, f"regions[0].params.generate.{key}")
+    if a.extension is not None:
+        put(raw["bcs"][1], "displacement", [a.extension, 0.0], "bcs[1].displacement")
+    put(raw.setdefault("load", {}), "stops", list(SNAPSHOT_LOADS), "load.stops")
     if a.model == "affine":
         # the affine model: same micromesh and law, nodes follow F (no K, no rotation, no Q)
-        ov += ["regions[0].model=affine", "physics.use_Q=false", "physics.higher_order=false"]
+        put(reg, "model", "affine", "regions[0].model")
+        for key in ("use_Q", "higher_order"):
+            put(raw.setdefault("physics", {}), key, False, f"physics.{key}")
+        for key in ("K", "rotation", "newton"):
+            params.pop(key, None)
     else:
-        ov += [f"regions[0].params.K={pr['K']}", f"regions[0].params.rotation=\"{pr['rotation']}\""]
-        if a.leave_saddles:
-            ov.append("regions[0].params.leave_saddles=true")
-        if a.micro_solver:
-            ov.append(f"regions[0].params.solver=\"{a.micro_solver}\"")
-    return size, ov + list(a.overrides)
-
-
-def _affine_params(scene_raw):
-    """The affine model takes only the network, law and averaging length."""
-    p = scene_raw["regions"][0]["params"]
-    for k in ("K", "rotation", "newton"):
-        p.pop(k, None)
+        for key, value in (("K", a.K), ("rotation", a.rotation), ("solver", a.micro_solver),
+                           ("leave_saddles", True if a.leave_saddles else None)):
+            if value is not None:
+                put(params, key, value, f"regions[0].params.{key}")
+    return changes
 # -
 
 # ## Running it
@@ -151,15 +150,16 @@ def run_demo(argv=None, comm=None) -> dict:
 
     comm = comm or MPI.COMM_WORLD
     a = parse(argv)
-    size, ov = scene_overrides(a)
+    size = "tiny" if a.tiny else "full" if a.full else "reduced"
     out = Path(a.out or (f"out_demo_case2" + ("" if size == "reduced" else f"_{size}")
                          + ("_affine" if a.model == "affine" else "")))
-    raw = tomllib.loads((ROOT / "fe2_dolfinx" / "scenes" / "case2.toml").read_text())
-    for o in ov:
+    path = SCENES / SCENE_FILES[size]
+    raw = tomllib.loads(path.read_text())
+    ov = scene_changes(raw, a)
+    for o in a.overrides:             # the user's own --set KEY=VALUE
         apply_override(raw, o)
-    if a.model == "affine":
-        _affine_params(raw)
-    scene = parse_scene(raw, ROOT / "fe2_dolfinx" / "scenes" / "case2.toml")
+    ov += list(a.overrides)
+    scene = parse_scene(raw, path)
     snaps = MicroSnapshots(out, at_loads=SNAPSHOT_LOADS + (1.0,), previous=a.resume)
     t0 = time.perf_counter()
     failure = None

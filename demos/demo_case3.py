@@ -36,29 +36,24 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+import fe2_dolfinx.scenes
+
+#: the packaged scene files
+SCENES = Path(fe2_dolfinx.scenes.__file__).resolve().parent
 
 #: loads of the deformed-micromesh snapshots before the end (the paper's 1/3 and 2/3 of the
 #: extension: 10 / 20 % in Case 3, 0.5 / 1 mm in Case 2); the load path lands on them exactly
 #: (``load.stops``), so the drawings are at these strains and not at the first step past them
 SNAPSHOT_LOADS = (1 / 3, 2 / 3)
 KINDS = ("normal", "wound", "mixed")
-PRESETS = {
-    "tiny": dict(mesh=[3, 3], fibrils=40, extension=1.0, rotation="energy", K=0.005,
-                 initial_step=0.25, max_step=0.5),
-    "reduced": dict(mesh=[3, 3], fibrils=80, extension=3.0, rotation="energy", K=0.005,
-                    initial_step=0.1, max_step=0.2),
-    "full": dict(mesh=[11, 11], fibrils=550, extension=3.0, rotation="chord", K=0.005,
-                 initial_step=0.05, max_step=0.1),
-}
+#: the scene file of a sample at each size: case3_<kind>_tiny.toml, case3_<kind>_reduced.toml,
+#: case3_<kind>.toml (full)
+SUFFIX = {"tiny": "_tiny", "reduced": "_reduced", "full": ""}
 
 
 def parse(argv=None):
@@ -91,35 +86,39 @@ def parse(argv=None):
 
 # ## The scenes
 #
-# Each run is its packaged scene file with the size overrides; the region parameters (K,
-# rotation, fibrils, seed) are overridden region by region, so the mixed run uses exactly the
-# two micromeshes of the homogeneous runs.
+# Each run is its packaged scene file of the chosen size, with the command line's choices set
+# region by region in the scene's table before it is validated, so the mixed run uses exactly
+# the two micromeshes of the homogeneous runs.
 
 # +
-def overrides(a, kind: str) -> tuple[str, list]:
-    size = "tiny" if a.tiny else "full" if a.full else "reduced"
-    pr = dict(PRESETS[size])
-    for k in ("mesh", "fibrils", "K", "rotation", "extension"):
-        if getattr(a, k) is not None:
-            pr[k] = getattr(a, k)
-    ov = [f"mesh.divisions=[{pr['mesh'][0]},{pr['mesh'][1]}]",
-          f"bcs[1].displacement=[{pr['extension']},0.0]",
-          f"load.initial_step={pr['initial_step']}", f"load.max_step={pr['max_step']}",
-          f"load.stops=[{SNAPSHOT_LOADS[0]!r},{SNAPSHOT_LOADS[1]!r}]",
-          f"scene.name=\"case3_{kind}_{size}\""]
-    specs = {"normal": (0.832, 52.1, 11), "wound": (1.51, 0.0, 12)}
-    regs = ["wound", "normal"] if kind == "mixed" else [kind]
-    for i, r in enumerate(regs):
-        kap, mu, seed = specs[r]
-        ov += [f"regions[{i}].params.generate={{ fibrils = {pr['fibrils']}, kappa = {kap}, "
-               f"mean_angle = {mu}, seed = {seed + a.seed_offset} }}",
-               f"regions[{i}].params.K={pr['K']}",
-               f"regions[{i}].params.rotation=\"{pr['rotation']}\""]
-        if a.leave_saddles:
-            ov.append(f"regions[{i}].params.leave_saddles=true")
-        if a.micro_solver:
-            ov.append(f"regions[{i}].params.solver=\"{a.micro_solver}\"")
-    return size, ov
+def scene_changes(raw: dict, a) -> list[str]:
+    """Set the command line's choices in the scene table ``raw`` (in place).
+
+    Returns:
+        The changes as ``key = value`` lines, for the demo's summary.
+    """
+    changes = []
+
+    def put(table: dict, key: str, value, name: str) -> None:
+        table[key] = value
+        changes.append(f"{name} = {value!r}")
+
+    if a.mesh is not None:
+        put(raw["mesh"], "divisions", list(a.mesh), "mesh.divisions")
+    if a.extension is not None:
+        put(raw["bcs"][1], "displacement", [a.extension, 0.0], "bcs[1].displacement")
+    put(raw.setdefault("load", {}), "stops", list(SNAPSHOT_LOADS), "load.stops")
+    for i, reg in enumerate(raw["regions"]):
+        params, gen = reg["params"], reg["params"]["generate"]
+        if a.fibrils is not None:
+            put(gen, "fibrils", a.fibrils, f"regions[{i}].params.generate.fibrils")
+        if a.seed_offset:
+            put(gen, "seed", gen["seed"] + a.seed_offset, f"regions[{i}].params.generate.seed")
+        for key, value in (("K", a.K), ("rotation", a.rotation), ("solver", a.micro_solver),
+                           ("leave_saddles", True if a.leave_saddles else None)):
+            if value is not None:
+                put(params, key, value, f"regions[{i}].params.{key}")
+    return changes
 
 
 def run_one(a, kind, out, comm):
@@ -128,12 +127,11 @@ def run_one(a, kind, out, comm):
     from fe2_dolfinx.errors import LoadStepError
     from fe2_dolfinx.macro.snapshots import MicroSnapshots
     from fe2_dolfinx.scenes.runner import run_scene
-    from fe2_dolfinx.scenes.schema import apply_override, parse_scene
-    size, ov = overrides(a, kind)
-    path = ROOT / "fe2_dolfinx" / "scenes" / f"case3_{kind}.toml"
+    from fe2_dolfinx.scenes.schema import parse_scene
+    size = "tiny" if a.tiny else "full" if a.full else "reduced"
+    path = SCENES / f"case3_{kind}{SUFFIX[size]}.toml"
     raw = tomllib.loads(path.read_text())
-    for o in ov:
-        apply_override(raw, o)
+    ov = scene_changes(raw, a)
     scene = parse_scene(raw, path)
     prev = None if a.resume is None else Path(a.resume) / kind
     if prev is not None and not prev.exists():

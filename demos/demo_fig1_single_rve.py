@@ -52,9 +52,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from fe2_dolfinx.micro.affine import AffineNetwork  # noqa: E402
 from fe2_dolfinx.micro.clean import clean_network  # noqa: E402
