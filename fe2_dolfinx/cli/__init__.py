@@ -38,7 +38,7 @@ __all__ = ["main", "build_parser", "SUBCOMMAND_MODULES"]
 log = logging.getLogger(__name__)
 
 #: Subcommand modules, in help order (each ``fe2_dolfinx.cli.<name>`` with ``add_parser``).
-SUBCOMMAND_MODULES: list[str] = ["doctor", "network", "rve", "run", "dns", "study"]
+SUBCOMMAND_MODULES: list[str] = ["doctor", "network", "rve", "run", "dns", "study", "check_model"]
 
 _GLOBAL_FLAGS = ("-v", "--verbose", "-q", "--quiet")
 
