@@ -9,10 +9,11 @@ Life cycle of the micro state (per region):
   deterministic and independent of the rank count (a point's sequence of starts depends only on
   the global sequence of macro iterates).
 * the memo: the last evaluation (F, H, responses). Residual and Jacobian at the same iterate
-  share it. By default (``eager_tangent``) every evaluation also computes the tangent, so the
-  Jacobian call is a memo hit; otherwise a Jacobian call whose memo lacks the tangent
-  re-evaluates from the memo's trial state with ``want.tangent=True`` (a network RVE then
-  converges in 0-1 iterations and factorises again).
+  share it: every evaluation computes the tangent too, so the Jacobian call is a memo hit (a
+  network RVE gets its tangent from the Newton factorisation it already has, by refinement,
+  where a separate Jacobian call at the same iterate would factorise every point again: about
+  a third of the micro time; it costs the tangents of the last residual of a step and of
+  rejected line-search trials).
 
 Work (:class:`WorkOptions`, scene table ``[work]``, ``docs/theory.md`` §11): a point whose
 kinematics moved little since its last solve may take that solve linearised (``reuse``, under
@@ -37,7 +38,8 @@ import numpy as np
 import ufl
 
 from .._platform import release_free_memory
-from ..micro.protocol import ArrayState, Kinematics, MicroModel, MicroResponse, Want
+from ..micro.protocol import (ArrayState, Kinematics, MicroGeometry, MicroModel, MicroResponse,
+                              Want, cauchy_stress)
 from . import _compat
 from .collective import together
 from .forms import make_fields
@@ -162,7 +164,6 @@ class _Memo:
     F: np.ndarray
     H: np.ndarray | None
     responses: list
-    tangent: bool
     ok: bool
     approx: list = field(default_factory=list)   # per region: rows linearised (reused / shared)
     bound: float = 0.0                            # residual bound B (global)
@@ -200,11 +201,6 @@ class Coupler:
         use_H: pass H = grad grad u (the element's bilinear mode for Q1) to the models.
         warm_start: ``"latest"`` or ``"committed"`` (see module docstring).
         timings: shared :class:`Timings` (a new one if None).
-        eager_tangent: ask for the tangent with every residual evaluation (default). A network
-            RVE then gets its tangent from the Newton factorisation it already has (by
-            refinement), while a separate Jacobian call at the same iterate would factorise
-            every point again (about a third of the micro time before). Costs the tangents of
-            the last residual of a step and of rejected line-search trials.
         work: reuse, sharing and balancing (:class:`WorkOptions`).
 
     Collective: construction (creates Functions and Expressions).
@@ -212,7 +208,7 @@ class Coupler:
 
     def __init__(self, u, rule: QuadratureRule, regions: list[Region], comm, *, use_Q: bool,
                  use_H: bool, warm_start: str = "latest", timings: Timings | None = None,
-                 eager_tangent: bool = True, work: WorkOptions | None = None):
+                 work: WorkOptions | None = None):
         if warm_start not in ("latest", "committed"):
             raise ValueError(f"warm_start: expected 'latest' or 'committed', got {warm_start!r}")
         self.work = work or WorkOptions()
@@ -224,7 +220,6 @@ class Coupler:
         self.regions = regions
         self.use_Q, self.use_H, self.warm_start = bool(use_Q), bool(use_H), warm_start
         self.timings = timings or Timings()
-        self.eager_tangent = bool(eager_tangent)
         self.stats = MicroStats()
         cover = np.zeros(rule.n_own, dtype=int)
         for r in regions:
@@ -305,11 +300,11 @@ class Coupler:
         return F, H
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self, tangent: bool, exact: bool = False) -> bool:
-        """Make the fields current for the present ``u``.
+    def evaluate(self, exact: bool = False) -> bool:
+        """Make the fields current for the present ``u``: P, Q and their tangents (every
+        evaluation computes the tangents; see the module docstring).
 
         Args:
-            tangent: also fill the tangent fields.
             exact: solve every point that the last evaluation at this iterate linearised
                 (reused or shared within the error budget), and linearise none now.
 
@@ -326,22 +321,21 @@ class Coupler:
         """
         with self.timings("other"):
             F, H = self.kinematics()
-        tangent = tangent or self.eager_tangent
         m = self._memo
         same = (m is not None and np.array_equal(F, m.F)
                 and (H is None or np.array_equal(H, m.H)))
-        hit = same and (m.tangent or not tangent) and not (exact and m.approximated)
+        hit = same and not (exact and m.approximated)
         if self.comm.allreduce(int(not hit)) == 0:     # all ranks or none skip the collectives
             return m.ok
-        want = Want(tangent=tangent, Q=self.use_Q, extras=False)
+        # not a hit at the same iterate: exact, and the memo holds linearised rows
+        want = Want(tangent=True, Q=self.use_Q, extras=False)
         self.stats.evaluations += 1
         budget = 0.0 if exact else self._budget
         c_max = 0.0 if exact else self._c_max
         with together(self.comm, "micro work plan"), self.timings("other"):
             theta = scaled_kinematics(F, H, self.ell)
-            upgrade = same and tangent and not m.tangent     # the memo lacks the tangent
-            jobs = [self._job(k, F, H, theta, m if same else None, exact, upgrade, budget,
-                              c_max) for k in range(len(self.regions))]
+            jobs = [self._job(k, F, H, theta, m if same else None, budget, c_max)
+                    for k in range(len(self.regions))]
         self._jobs_now = [j for j, _ in jobs]
         results = self._solve(self._jobs_now, want, c_max)
         self._jobs_now = None
@@ -358,36 +352,29 @@ class Coupler:
         self.stats.bound = bound
         with self.timings("other"):
             ok = all(bool(np.all(resp.converged)) for resp in responses)
-            self._fill(responses, tangent)
+            self._fill(responses)
         with self.timings("communication"):
             for f in self.fields.values():
                 f.x.scatter_forward()
-        # every row has its tangent now when asked: kept rows only where the memo had them
-        self._memo = _Memo(F, H, responses, tangent, ok, approx, bound, approximated)
+        self._memo = _Memo(F, H, responses, ok, approx, bound, approximated)
         with self.timings("other"):
             release_free_memory()          # see fe2_dolfinx._platform: heap fragmentation
         return ok
 
-    def _job(self, k, F, H, theta, memo, exact, upgrade, budget, c_max):
+    def _job(self, k, F, H, theta, memo, budget, c_max):
         """Region k's points to solve now (a :class:`~.workplan.Job`), and which rows are kept
-        from the memo or linearised from their own record (``keep``, ``predict``). Local."""
+        from the memo or linearised from their own record (``keep``, ``predict``). ``memo``:
+        the last evaluation, at this same iterate, asked to be exact (None: a new iterate).
+        Local."""
         r, mem = self.regions[k], self.memory[k]
         P = r.points
         n = len(P)
         keep = np.zeros(n, bool)
         predict = np.zeros(n, bool)
-        if memo is not None:          # the same iterate again
-            if exact and not upgrade:     # solve what was linearised, keep the rest
-                solve = memo.approx[k].copy()
-                keep = ~solve
-                start = r.start
-            elif exact:                   # ... and the tangent is wanted: solve everything
-                solve = np.ones(n, bool)
-                start = r.start
-            else:                     # the tangent is wanted now: solve what lacks it; the
-                predict = memo.approx[k].copy()   # reused rows are linearised again (same θ)
-                solve = ~predict
-                start = memo.responses[k].state
+        if memo is not None:          # the same iterate, exact: solve what was linearised,
+            solve = memo.approx[k].copy()     # keep the rest
+            keep = ~solve
+            start = r.start
         else:
             if budget > 0 and n:
                 e, _ = mem.estimate(theta[P])
@@ -554,12 +541,11 @@ class Coupler:
             approx_all.append(approx)
         return responses, approx_all, local
 
-    def _fill(self, responses: list, tangent: bool) -> None:
+    def _fill(self, responses: list) -> None:
         n = self.rule.n_own
         buf = {}
         names = ["P"] + (["Q"] if self.use_Q else [])
-        if tangent:
-            names += [k for k in self.fields if k.startswith("d")]
+        names += [k for k in self.fields if k.startswith("d")]
         for name in names:
             size = self.fields[name].function_space.dofmap.index_map_bs
             arr = np.zeros((n, size))
@@ -622,7 +608,7 @@ class Coupler:
     # ------------------------------------------------------------------ life cycle
     def commit(self) -> None:
         """Make the memo's trial states the committed states (after SNES converged at ``u``)."""
-        self.evaluate(tangent=False)       # memo hit when u is the last evaluated iterate
+        self.evaluate()                    # memo hit when u is the last evaluated iterate
         unstable = 0
         for r, resp, mem in zip(self.regions, self._memo.responses, self.memory):
             r.committed = resp.state
@@ -640,13 +626,113 @@ class Coupler:
             mem.rollback()
         self._memo = None
 
-    def memory_arrays(self, k: int) -> dict:
-        """Region k's committed solve records (point-major arrays, for checkpoints)."""
-        return self.memory[k].arrays()
+    # ------------------------------------------------------------------ state in and out
+    def state_dict(self) -> list[dict]:
+        """The committed micro state of this rank's points, for checkpoints. Local.
 
-    def load_memory(self, k: int, arrays: dict) -> None:
-        """Restore region k's committed solve records (rows matched to this rank's points)."""
-        self.memory[k].load(arrays)
+        Returns:
+            One dict per region (in order): ``"name"``; ``"state"``: name -> (m, ...) arrays of
+            the committed :class:`~fe2_dolfinx.micro.protocol.ArrayState` (m: the region's
+            owned points, in ``points`` order); ``"records"``: name -> (m, ...) arrays of the
+            committed solve records (:mod:`.reuse`). Copies.
+        """
+        return [{"name": r.name, "state": {k: a.copy() for k, a in r.committed.arrays.items()},
+                 "records": mem.arrays()}
+                for r, mem in zip(self.regions, self.memory)]
+
+    def load_state_dict(self, parts: list[dict]) -> None:
+        """Make ``parts`` (as :meth:`state_dict` gives them, rows in this rank's point order)
+        the committed states and warm starts, and restore the solve records. Local. Every
+        region is checked before anything is set.
+
+        The state arrays must have the model's names; per point, the first trailing axis (the
+        micromesh's size: nodes, pairs) must be the model's, later axes may have grown along
+        the load path (e.g. sensitivity columns with the H drive).
+
+        Raises:
+            ValueError: naming the region and the array that does not fit.
+        """
+        if len(parts) != len(self.regions):
+            raise ValueError(f"{len(parts)} region states given, expected {len(self.regions)}")
+        states = []
+        for r, part in zip(self.regions, parts):
+            arr = {k: np.asarray(a) for k, a in part["state"].items()}
+            have = r.committed.arrays
+            if set(arr) != set(have):
+                raise ValueError(f"region {r.name!r}: state arrays {sorted(arr)} differ from "
+                                 f"the model's {sorted(have)}")
+            for key, a in arr.items():
+                want = have[key]
+                if len(a) != len(r.points) or a.ndim != want.ndim or \
+                        a.shape[1:2] != want.shape[1:2]:
+                    raise ValueError(f"region {r.name!r}: state array {key!r} has shape "
+                                     f"{a.shape}, expected ({len(r.points)}, "
+                                     f"{', '.join(map(str, want.shape[1:]))}) as the model's")
+            states.append(ArrayState(len(r.points), arr))
+        for k, (r, part) in enumerate(zip(self.regions, parts)):
+            if part.get("records"):
+                try:
+                    self.memory[k].load(part["records"])
+                except ValueError as exc:
+                    raise ValueError(f"region {r.name!r}: {exc}") from None
+        for r, st in zip(self.regions, states):
+            r.committed = r.start = st
+        self._memo = None
+
+    def evaluate_extras(self, points) -> dict:
+        """The models' extras at owned points ``points`` (local indices), evaluated from the
+        committed states at the current ``u`` (0 micro iterations for a network RVE after a
+        converged step). Local (not collective; a model that raises raises here).
+
+        Returns:
+            key -> (len(points), ...) arrays in ``points`` order, for every key some region
+            among them declares; NaN rows at points of models without that key.
+        """
+        points = np.asarray(points, dtype=np.int64)
+        F, H = self.kinematics_at(points)
+        out: dict = {}
+        for r in self.regions:
+            sel = np.flatnonzero(np.isin(r.points, points))
+            if not len(sel):
+                continue
+            order = np.argsort(points)
+            rows = order[np.searchsorted(points, r.points[sel], sorter=order)]  # into points
+            kin = Kinematics(F[rows], None if H is None else H[rows])
+            with self.timings("micro"):
+                resp = r.model.evaluate(kin, r.committed.take(sel),
+                                        Want(tangent=False, Q=False, extras=True))
+            for key, v in (resp.extras or {}).items():
+                v = np.asarray(v, dtype=float)
+                if key not in out:
+                    out[key] = np.full((len(points),) + v.shape[1:], np.nan)
+                if out[key].shape[1:] == v.shape[1:]:
+                    out[key][rows] = v
+        return out
+
+    def micro_geometry(self, k: int):
+        """Region k's model as a :class:`~fe2_dolfinx.micro.protocol.MicroGeometry`, or None
+        when it has no drawable micromesh."""
+        model = self.regions[k].model
+        return model if isinstance(model, MicroGeometry) else None
+
+    def node_positions(self, k: int, idx) -> np.ndarray | None:
+        """Deformed micromesh nodes (len(idx), N, 2) of region k's points ``idx`` (indices into
+        the region's ``points``) at the current ``u`` from their committed states, by the
+        model's :class:`~fe2_dolfinx.micro.protocol.MicroGeometry`; None for a model without
+        one. Local."""
+        geo = self.micro_geometry(k)
+        if geo is None:
+            return None
+        r = self.regions[k]
+        idx = np.asarray(idx, dtype=np.int64)
+        F, H = self.kinematics_at(r.points[idx])
+        return np.asarray(geo.node_positions(Kinematics(F, H), r.committed.take(idx)))
+
+    def kinematics_at(self, points) -> tuple[np.ndarray, np.ndarray | None]:
+        """F and H (or None; only where the models use H) at owned points ``points``. Local."""
+        F, H = self.kinematics()
+        points = np.asarray(points, dtype=np.int64)
+        return F[points], (None if H is None else H[points])
 
     def invalidate(self) -> None:
         """Forget the memo (e.g. after the boundary values changed u outside SNES)."""
@@ -660,7 +746,7 @@ class Coupler:
         models provide them, ``Q`` and each extras key (NaN at points of models without it).
         Collective (:meth:`evaluate`, and raising together when extras are evaluated).
         """
-        self.evaluate(tangent=False)
+        self.evaluate()
         m = self._memo
         n = self.rule.n_own
         out = {"F": m.F, "P": np.zeros((n, 2, 2))}
@@ -684,9 +770,8 @@ class Coupler:
                 if k not in out:
                     out[k] = np.full((n,) + val.shape[1:], np.nan)
                 out[k][r.points] = val
-        if "cauchy" not in out:   # sigma = P F^T / J (2-D membrane Cauchy stress)
-            J = np.linalg.det(m.F)
-            out["cauchy"] = np.einsum("piJ,pkJ->pik", out["P"], m.F) / J[:, None, None]
+        if "cauchy" not in out:
+            out["cauchy"] = cauchy_stress(out["P"], m.F)
         return out
 
 

@@ -53,18 +53,17 @@ class GripProblem:
         grips: the displacement-controlled boundary parts.
         comm: the mesh communicator.
         timings: per-rank stage timers.
-        jit_params: passed to the form compiler.
 
     Collective: :meth:`_setup` (forms, Functions, BC dof location).
     """
 
-    def _setup(self, V, u, grips, comm, timings, jit_params=None):
+    def _setup(self, V, u, grips, comm, timings):
         self.V, self.u, self.comm, self.timings = V, u, comm, timings
         msh = V.mesh
         fdim = msh.topology.dim - 1
         v = ufl.TestFunction(V)
-        self.L = _compat.form(self.R_ufl, jit_params)
-        self.a = _compat.form(self.K_ufl, jit_params)
+        self.L = _compat.form(self.R_ufl)
+        self.a = _compat.form(self.K_ufl)
         self.grips = grips
         self.bcs, self._bc_consts = [], []
         self._w, self._dofs = {}, {}
@@ -83,7 +82,7 @@ class GripProblem:
                 self.bcs.append(fem.dirichletbc(const, dofs, V.sub(c)))
                 self._bc_consts.append((const, float(val)))
         # one compiled action form per grip component (same signature: one JIT module)
-        self._R_forms = {key: _compat.form(ufl.replace(self.R_ufl, {v: w}), jit_params)
+        self._R_forms = {key: _compat.form(ufl.replace(self.R_ufl, {v: w}))
                          for key, w in self._w.items()}
         self.b = fpetsc.create_vector(self.L)
         self.A = fpetsc.create_matrix(self.a)
@@ -147,7 +146,7 @@ class GripProblem:
             x.copy(_compat.petsc_vec(self.u))
             self.u.x.scatter_forward()
 
-    def F(self, snes, x, b) -> None:
+    def residual(self, snes, x, b) -> None:
         """Residual at ``x`` (stress only; NaN on every rank if a micro point failed on any).
         Collective.
 
@@ -207,7 +206,7 @@ class GripProblem:
                 log.info("  %d replay file(s) of failed points in %s (fe2 rve --replay FILE)",
                          n, self.replay_dir)
 
-    def J(self, snes, x, A, P) -> None:
+    def jacobian(self, snes, x, A, P) -> None:
         """Jacobian at ``x`` from the tangent fields (BC rows/cols identity). Collective."""
         self._pull(x)
         ok = self.update(tangent=True)
@@ -261,24 +260,23 @@ class MacroProblem(GripProblem):
         u: displacement Function on V.
         coupler: the micro coupling (owns the quadrature fields).
         grips: the displacement-controlled boundary parts.
-        jit_params: passed to the form compiler.
-        q_tangent: include Q's tangent in the Jacobian (False only for convergence studies).
+        q_tangent: include Q's tangent in the Jacobian (False: an experimental switch, used by
+            the convergence comparison of ``tests/macro/test_network_fe2.py`` only).
 
     Collective: construction.
     """
 
-    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], jit_params: dict | None = None,
-                 q_tangent: bool = True):
+    def __init__(self, V, u, coupler: Coupler, grips: list[Grip], q_tangent: bool = True):
         self.coupler = coupler
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         self.R_ufl = residual_form(u, v, coupler.fields, coupler.rule)
         self.K_ufl = jacobian_form(du, v, coupler.fields, coupler.rule, q_tangent)
-        self._setup(V, u, grips, coupler.comm, coupler.timings, jit_params)
+        self._setup(V, u, grips, coupler.comm, coupler.timings)
 
     _exact = False
 
     def update(self, tangent: bool) -> bool:
-        return self.coupler.evaluate(tangent=tangent, exact=self._exact)
+        return self.coupler.evaluate(exact=self._exact)     # tangents always (coupling.py)
 
     def invalidate(self) -> None:
         self.coupler.invalidate()
@@ -311,7 +309,7 @@ class MacroProblem(GripProblem):
         before = self.coupler.stats.point_evaluations
         self._exact = True
         try:
-            self.F(snes, x, b)
+            self.residual(snes, x, b)
         finally:
             self._exact = False
         n = self.coupler.stats.point_evaluations - before

@@ -34,7 +34,7 @@ from .equilibrium import (TWO_PI, EquilibriumResult, NetworkMechanics, NetworkTo
                           solve_equilibrium, solve_stabilized)
 from .laws import AngularSpring, ExponentialLaw
 from .network import Network
-from .protocol import ArrayState, Kinematics, MicroResponse, Want
+from .protocol import ArrayState, Kinematics, MicroResponse, Want, cauchy_stress
 from .stats import birefringence, orientation_tensor
 
 log = logging.getLogger(__name__)
@@ -42,8 +42,10 @@ log = logging.getLogger(__name__)
 __all__ = ["NetworkRVE", "drive_modes", "macro_stretch"]
 
 CENTER = np.array([0.5, 0.5])
-#: storage type of the predictor sensitivities, and the largest magnitude kept (RVE lengths per
-#: unit drive; larger means a (nearly) singular network, where the predictor is useless)
+#: storage type of the predictor sensitivities dx_free/dθ kept in the state (float16: they only
+#: seed Newton, so 3 significant digits are plenty; float64 gives the same predictor residual,
+#: measured), and the largest magnitude kept (RVE lengths per unit drive; larger means a
+#: (nearly) singular network, where the predictor is useless)
 Y_DTYPE = np.float16
 Y_MAX = 6e4
 #: default points per batch of each backend (see ``NetworkRVE.batch_size``)
@@ -128,9 +130,7 @@ def _concatenate(parts: list) -> MicroResponse:
     for k in ("dPdF", "Q", "dQdF", "dPdH", "dQdH", "stable", "failure"):
         setattr(out, k, cat([getattr(r, k) for r in parts]))
     out.extras = {k: np.concatenate([r.extras[k] for r in parts]) for k in parts[0].extras}
-    st = [r.state for r in parts]
-    out.state = ArrayState(sum(x.n for x in st), {k: np.concatenate([x.arrays[k] for x in st])
-                                                   for k in st[0].arrays})
+    out.state = ArrayState.concatenate([r.state for r in parts])
     out.info = {k: sum(r.info[k] for r in parts) for k in parts[0].info}
     out.info["batches"] = len(parts)
     return out
@@ -150,15 +150,14 @@ class NetworkRVE:
         averaging_length: l, the side of the material averaging area in macro length units.
             Scales P (∝ 1/l) and Q (∝ 1/l²); default 1.
         newton: Newton options.
-        store_sensitivities: keep dx_free/dθ in the state for the first-order predictor, in
-            float16 (``Y_DTYPE``): it only seeds Newton, so 3 significant digits are plenty
-            (float64 sensitivities give the same predictor residual, measured).
         predictor_H: once the RVE is driven by H, keep the eight H columns of dx_free/dθ too
             (default; without H only the four F columns are kept). False keeps the four F
             columns only (a third of the state) and moves the free nodes affinely with a
             change of H: measured on the tiny Case-3 wound scene, that poorer guess sends
             Newton to other (buckled) equilibria and into fall-backs (10× slower), so it is
-            only for RVEs driven by F alone or where memory matters more.
+            only for RVEs driven by F alone or where memory matters more. An experimental
+            switch: ``tests/micro/test_condense.py`` compares the two guesses; no scene sets
+            it.
         batch_size: points evaluated together (bounds memory; see :meth:`evaluate`); None
             (default): ``BATCH_SIZE`` of the backend (64 for the reference, whose vectorised
             assembly holds ~1 MB of local matrices per 500-fibril point; 256 for the compiled
@@ -212,7 +211,6 @@ class NetworkRVE:
     cap_offset: float = 0.05
     averaging_length: float = 1.0
     newton: NewtonOptions = field(default_factory=NewtonOptions)
-    store_sensitivities: bool = True
     predictor_H: bool = True
     q_form: str = "objective"
     max_substeps: int = 8
@@ -261,9 +259,39 @@ class NetworkRVE:
         arrays = dict(x=x0, theta=np.zeros((n_points, 12)), has_Y=np.zeros(n_points, bool),
                       angles_degenerate=np.broadcast_to(self.topo.theta0[deg],
                                                         (n_points, int(deg.sum()))).copy())
-        if self.store_sensitivities:
-            arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)   # grows to 12 with H
+        arrays["Y"] = np.zeros((n_points, nf, 4), Y_DTYPE)   # grows to 12 with H
         return ArrayState(n_points, arrays)
+
+    # ----------------------------------------------------------------- geometry (optional protocol)
+    @property
+    def reference_nodes(self) -> np.ndarray:
+        """(N, 2) reference node positions (unit RVE; :class:`~.protocol.MicroGeometry`)."""
+        return self.network.nodes
+
+    @property
+    def segments(self) -> np.ndarray:
+        """(S, 2) segment node pairs (:class:`~.protocol.MicroGeometry`)."""
+        return self.network.segments
+
+    def node_positions(self, kin: Kinematics, state: ArrayState) -> np.ndarray:
+        """(n, N, 2) node positions: every node on the boundary drive's map of (F, H)
+        (``x = C + F Y + ½ l H : Y Y``), the free nodes from the state
+        (:class:`~.protocol.MicroGeometry`)."""
+        x = self._positions(kin.F, kin.H, self.network.nodes - CENTER)
+        x[:, self.topo.fnodes] = state["x"].reshape(kin.n, -1, 2)
+        return x
+
+    @property
+    def extra_shapes(self) -> dict:
+        """The extras :meth:`evaluate` returns with ``want.extras``: key -> per-point shape
+        (the birefringence proxies of :func:`~.stats.birefringence`, ``Omega``, the total
+        segment length ``length``, ``stretch`` per segment, ``cauchy``, and
+        ``barrier_segments``, the count of segments in the compression barrier)."""
+        out = {k: () for k in ("gamma", "phi", "phi_deg", "gamma_xx", "gamma_yy", "cos_phi",
+                               "sin_phi", "Omega1", "Omega2")}
+        out.update(Omega=(2, 2), length=(), stretch=(self.network.n_segments,),
+                   cauchy=(2, 2), barrier_segments=())
+        return out
 
     def state_angles(self, state) -> np.ndarray:
         """Unwrapped angles (n, n_triples) of the angular pairs in the state's configuration.
@@ -434,7 +462,7 @@ class NetworkRVE:
             return x
         xf = state["x"][idx].copy()
         has_Y = state["has_Y"][idx]
-        if self.store_sensitivities and np.any(has_Y):
+        if np.any(has_Y):
             dth = theta[idx][has_Y] - state["theta"][idx][has_Y]
             Ys = state["Y"][idx][has_Y].astype(float)
             m = Ys.shape[2]
@@ -679,9 +707,7 @@ class NetworkRVE:
                 r.dQdF = z(2, 2, 2)
                 r.dQdH = z(2, 2, 2, 2) if with_H else None
         if want.extras:
-            r.extras = {k: z(*shape) for k, shape in (("Omega", (2, 2)), ("cauchy", (2, 2)),
-                                                       ("gamma", ()), ("gamma_xx", ()),
-                                                       ("gamma_yy", ()), ("phi", ()))}
+            r.extras = {k: z(*shape) for k, shape in self.extra_shapes.items()}
         r.info = dict(seconds=0.0, seconds_equilibrium=0.0, substep_points=0, factorizations=0,
                       failed=0, barrier_points=0, energy_minimised=0, saddles_left=0)
         return r
@@ -700,13 +726,12 @@ class NetworkRVE:
         eq = self._solve(F, H, theta, cap, state)
         x = eq.x
         t_eq = time.perf_counter() - t0
-        # forces and (optionally) condensed sensitivities
-        M = dcap = None
-        if want.tangent or self.store_sensitivities:
-            M = drive_modes(self.Y_b, l, with_H)
-            if cap is not None and dcap_dF is not None:
-                dcap = np.zeros((n, M.shape[1]))
-                dcap[:, :4] = dcap_dF.reshape(n, 4)
+        # forces and condensed sensitivities (the tangent, and the predictor's dx_free/dθ)
+        dcap = None
+        M = drive_modes(self.Y_b, l, with_H)
+        if cap is not None and dcap_dF is not None:
+            dcap = np.zeros((n, M.shape[1]))
+            dcap[:, :4] = dcap_dF.reshape(n, 4)
         if want.tangent:
             symmetric = self.rotation != "chord"
             out = condense(self.mech, x, M, cap, dcap, theta_ref=eq.theta, eq=eq,
@@ -731,7 +756,7 @@ class NetworkRVE:
                              residual=eq.residual)
         resp.stable = stable
         resp.failure = _failure_reasons(eq, stable, self.newton)
-        m = None if M is None else M.shape[1]
+        m = M.shape[1]
         if want.tangent:
             dfb4 = dfb.reshape(n, -1, 2, m)
             dPdt = np.einsum("pbim,bJ->piJm", dfb4, self.Y_b) / l  # (n, 2, 2, m)
@@ -762,29 +787,28 @@ class NetworkRVE:
             ob = birefringence(Om, tot, J)     # current RVE area = det F (unit reference area)
             ob.update(Omega=Om, length=tot,
                       stretch=np.linalg.norm(x[:, topo.seg[:, 1]] - x[:, topo.seg[:, 0]], axis=2) / topo.L0)
-            ob["cauchy"] = np.einsum("piJ,pkJ->pik", P, F) / J[:, None, None]
+            ob["cauchy"] = cauchy_stress(P, F, J)
             ob["barrier_segments"] = eq.barrier
             resp.extras = ob
         # trial state
         arrays = dict(x=x[:, topo.fnodes].reshape(n, -1), theta=theta,
                       has_Y=state["has_Y"].copy(),
                       angles_degenerate=eq.theta[:, topo.degenerate].copy())
-        if self.store_sensitivities:
-            Yold = state["Y"]
-            # four F columns; eight more once the RVE is driven by H (with predictor_H)
-            mY = 12 if (with_H and self.predictor_H) else Yold.shape[2]
-            Ynew = np.zeros((n, Yold.shape[1], mY), Y_DTYPE)
-            k = min(mY, Yold.shape[2])
-            Ynew[..., :k] = Yold[..., :k]
-            if dxi is not None:
-                # a (nearly) singular network gives useless sensitivities: keep them only where
-                # finite and representable, else fall back to the affine guess next time
-                mY = Ynew.shape[2]
-                usable = np.all(np.abs(dxi[..., :mY]) < Y_MAX, axis=(1, 2))
-                Ynew[usable] = 0
-                Ynew[usable, :, :min(mY, m)] = dxi[usable][..., :mY].astype(Y_DTYPE)
-                arrays["has_Y"] = usable.copy()
-            arrays["Y"] = Ynew
+        Yold = state["Y"]
+        # four F columns; eight more once the RVE is driven by H (with predictor_H)
+        mY = 12 if (with_H and self.predictor_H) else Yold.shape[2]
+        Ynew = np.zeros((n, Yold.shape[1], mY), Y_DTYPE)
+        k = min(mY, Yold.shape[2])
+        Ynew[..., :k] = Yold[..., :k]
+        if dxi is not None:
+            # a (nearly) singular network gives useless sensitivities: keep them only where
+            # finite and representable, else fall back to the affine guess next time
+            mY = Ynew.shape[2]
+            usable = np.all(np.abs(dxi[..., :mY]) < Y_MAX, axis=(1, 2))
+            Ynew[usable] = 0
+            Ynew[usable, :, :min(mY, m)] = dxi[usable][..., :mY].astype(Y_DTYPE)
+            arrays["has_Y"] = usable.copy()
+        arrays["Y"] = Ynew
         resp.state = ArrayState(n, arrays)
         resp.info = dict(seconds=time.perf_counter() - t0, seconds_equilibrium=t_eq,
                          substep_points=int(np.sum(eq.substeps > 1)),

@@ -91,7 +91,6 @@ def build_scene(scene: Scene, comm):
     from ..macro.coupling import WorkOptions
     from ..macro.problem import Grip
     from ..macro.quadrature import QuadratureRule
-    from ..macro.solver import LoadPath
 
     from ..macro.collective import together
     from ..macro.petsc_options import check_petsc_options
@@ -124,11 +123,10 @@ def build_scene(scene: Scene, comm):
                          f"select = \"rest\")")
     grips = [Grip(bc["name"], _facets(scene, msh, ft, names, bc, i), tuple(bc["displacement"]))
              for i, bc in enumerate(scene.bcs)]
-    ld = dict(scene.tables["load"])
-    ld.pop("target")
     S = build_fe2(msh, regions, grips, use_Q=phys["use_Q"], use_H=phys["higher_order"],
                   quadrature_degree=phys["quadrature_degree"],
-                  snes_options=scene.snes_options(), load_path=LoadPath(**ld),
+                  snes_options=scene.snes_options(), load_path=scene.load_path(),
+                  stall=scene.stall_rule(),
                   prefix=scene.tables["solver"]["prefix"], warm_start=phys["warm_start"],
                   work=WorkOptions(**scene.tables["work"]))
     return S
@@ -202,6 +200,7 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
     from ..errors import InputError
     from ..macro.checkpoint import Checkpointer, checkpoint_path, load_checkpoint, read_meta
     from ..macro.io import RunWriter
+    from .resume import check_resumed_scene
     from ..macro.collective import together
     out = scene.tables["output"]
     outdir = Path(outdir or scene.output_dir())
@@ -216,14 +215,16 @@ def run_scene(scene: Scene, comm, outdir=None, on_step=(), resume=None) -> Scene
                 raise InputError(f"resume: the output folder {str(outdir)!r} is the folder of "
                                  f"the checkpoint; give the resumed run a new folder (nothing "
                                  f"written there is overwritten)")
-            lam = read_meta(ck)["lam"]     # clear error before anything is built
+            saved = read_meta(ck)          # clear errors before anything is built
+            check_resumed_scene(saved.get("scene") or {}, record, ck, say=comm.rank == 0)
+            lam = saved["lam"]
             if lam > target + 1e-12:
                 raise InputError(f"resume: the checkpoint {str(ck)!r} is at lam {lam:.6g}, past "
                                  f"this scene's load.target {target:.6g}; expected a target >= "
                                  f"{lam:.6g}")
     S = build_scene(scene, comm)
     if resume is not None:
-        meta = load_checkpoint(S, ck, record)
+        meta = load_checkpoint(S, ck)
     writer = RunWriter(S, outdir, record, xdmf=out["xdmf"],
                        extras=out["extras"], every=out["every"],
                        previous_steps=meta["steps"] if meta else (),
