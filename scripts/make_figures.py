@@ -4,11 +4,10 @@ Reads the CSV / JSON / NPZ records under ``docs/figures/`` and writes each PNG t
 named by what it shows, and the derived table ``case2/case2_mesh_6x10_vs_9x15.csv``. It
 starts no computation: the numbers are the records' own.
 
-A few drawings need data that is too large to keep (the per-RVE records of the scene-1 study,
-the micromesh snapshots of runs other than the scene-2 9 × 15 one). They are listed in
-``FROM_RUNS``: each is copied from its run folder when that folder is given
-(``--run NAME=DIR``; ``make figures RUNS="case1=OUT ..."``), and otherwise kept as committed;
-the script says which.
+Scene 1's figures and r² tables are analysed again from the studies' per-RVE records
+(``case1/*_records.jsonl``) by the study's own code. A drawing whose data is not kept here can
+be listed in ``FROM_RUNS`` (copied from its run folder when that folder is given, ``--run
+NAME=DIR``); none is today: every figure the docs show is made from a record here.
 
     .venv/bin/python scripts/make_figures.py [--run NAME=DIR ...] [--check]
 
@@ -36,26 +35,9 @@ FIG = REPO / "docs" / "figures"
 C1, C2, C3, SE = FIG / "case1", FIG / "case2", FIG / "case3", FIG / "speed_error"
 RUN_9X15 = C2 / "run_9x15_500f_energy"
 
-# Drawings kept as committed unless their run folder is given: figure -> (run name, file in
-# the run folder, the command that makes that folder).
-FROM_RUNS = {
-    C1 / "case1_omega_vs_omega0.png": ("case1", "case1_omega_vs_omega0.png",
-                                       "demos/demo_case1_rve.py --out OUT [--reanalyse]"),
-    C1 / "case1_P_raw_vs_omega0.png": ("case1", "case1_P_raw_vs_omega0.png", "as above"),
-    C1 / "case1_P_scaled_vs_omega0.png": ("case1", "case1_P_scaled_vs_omega0.png", "as above"),
-    C1 / "case1_sigma_scaled_vs_omega0.png": ("case1", "case1_sigma_scaled_vs_omega0.png",
-                                              "as above"),
-    C1 / "case1_network_vs_affine.png": ("case1", "case1_network_vs_affine.png", "as above"),
-    C2 / "case2_6x10_deformed_micromeshes_50pct.png": (
-        "case2_6x10", "deformed_micromeshes_step0025.png",
-        "mpirun -n 2 demos/demo_case2.py --full --rotation energy --mesh 6 10 --out OUT"),
-    **{C3 / f"case3_11x11_mixed_deformed_micromeshes_{p}pct.png": (
-        "case3_11x11", f"mixed/deformed_micromeshes_step{s:04d}.png",
-        "mpirun -n 2 demos/demo_case3.py --full --rotation energy --out OUT")
-       for p, s in ((12, 5), (20, 8), (30, 22))},
-    C3 / "case3_11x11_mixed_rve_closeups_30pct.png": (
-        "case3_11x11", "mixed/rve_closeups_step0022.png", "as above"),
-}
+# Drawings copied from a run folder (``--run NAME=DIR``): figure -> (run name, file in the run
+# folder, the command that makes that folder). Empty: every figure is made from a record here.
+FROM_RUNS: dict = {}
 
 
 def read_csv(path) -> dict:
@@ -116,24 +98,38 @@ def curves(title, out, items, log=False):
 
 
 # ---------------------------------------------------------------- scene 1
+#: scene 1's studies: per-RVE record file in docs/figures/case1/ -> (study file, figure prefix)
+CASE1_STUDIES = {
+    "case1_rve_records.jsonl": ("case1_rve.toml", "case1_"),
+    "case1_555_chord_energy_records.jsonl": ("case1_chord_energy.toml", "case1_555_chord_energy_"),
+}
+
+
 def case1_figures():
-    t = json.loads((C1 / "case1_r2_table.json").read_text())
-    fits = [("omega_linear", "Ω_xx linear"), ("scaled_P_poly2", "P/L0 poly2"),
-            ("scaled_P_power", "P/L0 power"), ("raw_P_poly2", "P raw poly2")]
-    rots = t["rotations"]
-    fig, axs = plt.subplots(1, len(rots), figsize=(4.2 * len(rots), 3.4), squeeze=False)
-    for ax, (rot, a) in zip(axs[0], rots.items()):
-        ns = sorted(int(n) for n in a["sizes"])
-        for key, label in fits:
-            r2 = [a["sizes"][str(n)]["fits"].get(key, {}).get("r2", np.nan) for n in ns]
-            ax.plot(ns, r2, "o-", ms=3, lw=1, label=label)
-        ax.axhline(t["r2_tight"], color="k", lw=0.6, ls=":")
-        ax.set_xlabel("fibrils")
-        ax.set_ylabel("r² at 30 % strain")
-        ax.set_title(f"{rot} rotation", fontsize=9)
-        ax.legend(fontsize=7)
-        ax.grid(alpha=0.3)
-    return [save(fig, C1 / "case1_r2_vs_size.png")]
+    """Scene 1: each study's tables (r²) and figures, analysed again from its per-RVE records
+    (the study's own analysis and drawing, :mod:`fe2_dolfinx.scenes.case1`)."""
+    import tempfile
+
+    from fe2_dolfinx.scenes import case1
+    made = []
+    for rec_file, (study, prefix) in CASE1_STUDIES.items():
+        records = [json.loads(line) for line in (C1 / rec_file).read_text().splitlines()
+                   if line.strip()]
+        records.sort(key=lambda r: r["index"])
+        cfg = case1.load_study(case1.STUDY_FILE.parent / study)
+        analysis = case1.analyse(records, cfg)
+        with tempfile.TemporaryDirectory() as tmp:
+            names = case1.write_tables(analysis, tmp) + case1.make_figures(records, analysis,
+                                                                            cfg, tmp)
+            for name in names:
+                if len(cfg["networks"]["fibrils"]) == 1 and name == "case1_r2_vs_size.png":
+                    continue            # one size: nothing to plot against size
+                dst = C1 / (prefix + name.removeprefix("case1_"))
+                shutil.copyfile(Path(tmp) / name, dst)
+                if dst.suffix == ".png":
+                    made.append(dst)
+                print(f"{dst.relative_to(REPO)}  (from {rec_file})")
+    return made
 
 
 # ---------------------------------------------------------------- scene 2
@@ -390,7 +386,12 @@ def main(argv=None) -> int:
 
 # What MADE writes (for --check without drawing).
 EXPECTED = [
-    "case1/case1_r2_vs_size.png",
+    *[f"case1/{p}{n}" for p, ns in (
+        ("case1_", ("omega_vs_omega0", "P_raw_vs_omega0", "P_scaled_vs_omega0",
+                    "sigma_scaled_vs_omega0", "network_vs_affine", "r2_vs_size")),
+        ("case1_555_chord_energy_", ("omega_vs_omega0", "P_raw_vs_omega0", "P_scaled_vs_omega0",
+                                     "sigma_scaled_vs_omega0", "network_vs_affine")))
+      for n in [f"{x}.png" for x in ns]],
     "case2/case2_9x15_energy_force_retardation.png",
     "case2/case2_9x15_energy_extinction_angle.png",
     "case2/case2_9x15_deformed_micromeshes_50pct.png",
