@@ -163,6 +163,29 @@ def test_batched_factorisation_solves_and_counts_inertia(rotation):
         assert _rel(X[sub], lu.solve(rhs[sub], sub)) <= 1e-12
 
 
+def test_fused_factorisation_is_the_column_by_column_one():
+    """The symmetric factorisation of many points fuses the updates of a supernode's columns
+    (``ldl._numeric_fused``); it must give bitwise the factors of the column-by-column kernel
+    (``ldl._numeric``): the same operations in the same order. 12 points take the fused path
+    (≥ FEW_LANES)."""
+    from fe2_dolfinx.micro import ldl
+    net = generated(60, seed=2)
+    x = _perturbed(net, 12, 3e-4, seed=12, F=np.diag([1.02, 0.98]))
+    topo, mechs, K = _factor_pair(net, "energy", x)
+    sym = topo.ldl_symbolic
+    assert np.max(sym.run_len) >= 2                  # there are runs to fuse
+    lu = mechs["numba"].factorize(K.copy())
+    assert lu.npts >= ldl.FEW_LANES
+    T = np.ascontiguousarray(K[:, :sym.n_data].T)
+    Lx, D = np.empty((sym.nnz_L, 12)), np.empty((sym.n, 12))
+    Dinv, sing = np.empty_like(D), np.zeros(12, np.bool_)
+    ldl._numeric(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp,
+                 sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot, True, Lx, Lx, D, Dinv,
+                 sing)
+    assert np.array_equal(lu.Lx, Lx) and np.array_equal(lu.D, D)
+    assert not sing.any() and not lu.singular.any()
+
+
 def test_a_singular_point_marks_only_itself():
     """An exactly singular matrix in the batch (a zero row and column) is reported for that
     point alone; the others are solved as if it were absent, in both backends."""
