@@ -29,7 +29,10 @@ Network parameters (for "network" and "affine"):
 
 * ``network``: path of a ``.npz`` network file, **or** ``generate = {fibrils, kappa,
   mean_angle, seed}`` to grow one (see :func:`~.generate.generate_network`);
-* ``clean`` (default True): prune dangling ends and unloaded parts (:func:`~.clean.clean_network`);
+* ``clean`` (default True): prune dangling ends and unloaded parts (:func:`~.clean.clean_network`),
+  merging nodes closer than 1e-9; ``clean = {merge_tol = 1e-3}`` merges nodes closer than
+  that (contracts the short segments of a generated network: 5-30 below 1e-3 at 555 fibrils,
+  on which the chord model's micro solve often fails, ``docs/results.md``);
 * ``alpha``, ``beta`` (fibril law, eq. 14), ``K`` (rotational stiffness), ``rotation``
   ("chord" | "energy" | "none"), ``cap`` ("macro" | number | "none"), ``cap_offset``,
   ``theta_barrier``, ``averaging_length`` (macro length units), ``newton`` (dict of
@@ -410,10 +413,22 @@ def build_network(network=None, generate=None, clean=True, base_dir=None):
                                _p.real("generate.mean_angle", generate.get("mean_angle", 0.0)),
                                _p.integer("generate.seed", generate.get("seed", 0), 0, 2 ** 63 - 1))
     report = None
-    if _p.flag("clean", clean):
-        net, report = clean_network(net)
+    if isinstance(clean, dict):
+        _check_keys("clean", clean, {"merge_tol"})
+        tol = _p.real("clean.merge_tol", clean.get("merge_tol", CLEAN_MERGE_TOL), 0.0, MAX_MERGE_TOL)
+        net, report = clean_network(net, merge_tol=tol)
+        log.info("network cleaned (merge_tol %g): %s", tol, report)
+    elif _p.flag("clean", clean):
+        net, report = clean_network(net, merge_tol=CLEAN_MERGE_TOL)
         log.info("network cleaned: %s", report)
     return net, report
+
+
+#: the clean-up's default merge tolerance (RVE units): nodes closer than this are one node
+CLEAN_MERGE_TOL = 1e-9
+#: the largest merge tolerance a scene may ask for (a tenth of the unit RVE: beyond that the
+#: clean-up would merge whole fibril segments, at 500 fibrils their median length is 0.03)
+MAX_MERGE_TOL = 0.1
 
 
 #: generated networks: at most this many fibrils (the paper's largest is about 1130; the

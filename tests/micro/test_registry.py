@@ -157,3 +157,20 @@ def test_doctor_lists_plugins_with_package_and_version(plugins):
     text = _format(rep)
     assert "model fake-point fakeplug 1.2.3" in " ".join(text.split())
     assert {m["name"]: m["loads"] for m in rep.info["micro_models"]}["fake-broken"] is False
+
+
+def test_clean_merge_tolerance_from_the_spec():
+    """``clean = {merge_tol = ...}`` contracts the short segments of a generated network (the
+    scene-1 study's 1e-3 merges 31 node pairs of this one, the default 1e-9 none), and a bad
+    table is refused with the offending key or value named."""
+    from fe2_dolfinx.errors import InputError
+    from fe2_dolfinx.micro.registry import build_network
+    gen = dict(fibrils=555, kappa=0.5, mean_angle=0.0, seed=111)
+    net0, rep0 = build_network(generate=gen)
+    net1, rep1 = build_network(generate=gen, clean={"merge_tol": 1e-3})
+    assert rep0.merged_nodes == 0 and rep1.merged_nodes == 31
+    assert net1.n_nodes == net0.n_nodes - 31
+    with pytest.raises(InputError, match=r"clean.merge_tol: expected a number in \[0, 0.1\], got 1.0"):
+        build_network(generate=gen, clean={"merge_tol": 1.0})
+    with pytest.raises(InputError, match=r"unknown key\(s\) \['tol'\]"):
+        build_network(generate=gen, clean={"tol": 1e-3})
