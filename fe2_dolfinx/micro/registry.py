@@ -39,8 +39,9 @@ Network parameters (for "network" and "affine"):
   :class:`~.equilibrium.NewtonOptions` fields), ``q_form`` ("objective" | "paper", network only:
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
   points by the stable state energy minimisation finds next to them; default false), ``solver``
-  ("auto" | "minimize" | "newton", network only: the first solve of each evaluation; "auto",
-  the default, is "minimize" for an energy-based rotation and "newton" for the chord model),
+  ("auto" | "minimize" | "stabilized" | "newton", network only: the first solve of each
+  evaluation; "auto", the default, is "minimize" for an energy-based rotation and
+  "stabilized" for the chord model),
   ``backend`` ("auto" | "numba" | "numpy", network only: the compiled engine or the numpy
   reference; "auto", the default, is numba where it imports, see :mod:`~.backend`).
 """
