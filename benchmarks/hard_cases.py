@@ -38,7 +38,8 @@ both with K = 0.005, α = 40, β = 6, the cap at the macro stretch + 0.05, θ_b 
 ``--quick`` is a subset that runs in about a minute (the test ``tests/micro/
 test_hard_cases.py`` runs it, slow-marked). Prints one row per case (case, model, converged,
 iterations, CPU seconds, final residual, where and why it failed) and, as the last line,
-``hard cases: N/M converged``; writes ``benchmarks/results/hard_cases-<date>.json``.
+``hard cases: N/M converged``; writes ``benchmarks/results/hard_cases-<date>.json`` after every
+case (``"complete": false`` until the last one), so a run stopped early keeps its record.
 """
 from __future__ import annotations
 
@@ -236,36 +237,52 @@ def main(argv=None) -> int:
     print(f"{len(cases)} cases, {args.workers} worker(s)")
     print(f"{'case':<46} {'model':>6} {'conv':>4} {'its':>7} {'CPU s':>8} {'residual':>8}  failure")
     t0, rows = time.perf_counter(), []
+    order = {c["name"]: i for i, c in enumerate(cases)}
+    command = " ".join([Path(sys.argv[0]).name] + list(sys.argv[1:] if argv is None else argv))
+    head = {"benchmark": "hard_cases", "command": command, "git_commit": git_commit(),
+            "machine": machine_info(), "law": LAW, "selected": len(cases)}
+
+    def summary():
+        rows.sort(key=lambda r: order[r["name"]])
+        groups = {}
+        for r in rows:
+            g = groups.setdefault(f"{r['group']}/{r['rotation']}", [0, 0])
+            g[0] += r["converged"]
+            g[1] += 1
+        return sum(r["converged"] for r in rows), groups
+
+    def write(complete: bool):
+        # after every case: a run stopped early keeps the record of what it ran
+        if args.no_write:
+            return
+        n_ok, groups = summary()
+        d.mkdir(parents=True, exist_ok=True)
+        record = dict(head, date=datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                      complete=complete, converged=n_ok, cases=len(rows), groups=groups,
+                      seconds=time.perf_counter() - t0, results=rows)
+        tmp = out.with_suffix(".json.part")
+        tmp.write_text(json.dumps(record, indent=1) + "\n")
+        tmp.replace(out)
+
     jobs = [(c, args.backend, replay_dir, args.case_limit) for c in cases]
     if args.workers > 1:
         with mp.get_context("fork").Pool(args.workers) as pool:
             for r in pool.imap_unordered(_run, jobs):
                 rows.append(r)
                 print(_fmt_row(r), flush=True)
+                write(False)
     else:
         for j in jobs:
             r = _run(j)
             rows.append(r)
             print(_fmt_row(r), flush=True)
-    order = {c["name"]: i for i, c in enumerate(cases)}
-    rows.sort(key=lambda r: order[r["name"]])
-    n_ok = sum(r["converged"] for r in rows)
-    groups = {}
-    for r in rows:
-        g = groups.setdefault(f"{r['group']}/{r['rotation']}", [0, 0])
-        g[0] += r["converged"]
-        g[1] += 1
+            write(False)
+    n_ok, groups = summary()
     print()
     for g, (a, b) in sorted(groups.items()):
         print(f"  {g:<20} {a}/{b}")
+    write(True)
     if not args.no_write:
-        d.mkdir(parents=True, exist_ok=True)
-        record = {"benchmark": "hard_cases", "date": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                  "command": " ".join([Path(sys.argv[0]).name] + list(sys.argv[1:] if argv is None else argv)),
-                  "git_commit": git_commit(), "machine": machine_info(), "law": LAW,
-                  "converged": n_ok, "cases": len(rows), "groups": groups,
-                  "seconds": time.perf_counter() - t0, "results": rows}
-        out.write_text(json.dumps(record, indent=1) + "\n")
         print(f"wrote {out}")
     print(f"hard cases: {n_ok}/{len(rows)} converged")
     return 0
