@@ -158,16 +158,35 @@ def run_case(case: dict, backend: str, replay_dir: str | None) -> dict:
         row.update(failed_at=bad.strain, failure=bad.failure or ("unstable" if bad.stable is False
                                                                  else "not converged"))
         if replay_dir:
-            good = [r for r in recs if r.converged and r.step < bad.step]
-            state = res.state if not res.completed else None
+            if not res.completed:       # the failing step from the last converged state
+                F_r, good = bad.F, [r for r in recs if r.converged and r.step < bad.step]
+                note = dict(case=case["name"], failure=row["failure"], strain=bad.strain)
+            else:   # completed through an unstable state: its step, from the state before
+                F_r, good = bad.F, [r for r in recs if r.step < bad.step]
+                note = dict(case=case["name"], failure=row["failure"], strain=bad.strain,
+                            unstable_strains=[r.strain for r in unstable])
+            state = res.state if not res.completed else _state_before(model, case, bad.step)
             if state is not None:
                 p = Path(replay_dir) / (re.sub(r"[^A-Za-z0-9_.-]+", "_", case["name"]) + ".npz")
-                save_replay(p, model.spec, bad.F, state,
-                            history_F=[r.F for r in good] or None,
-                            note=dict(case=case["name"], failure=row["failure"],
-                                      strain=bad.strain))
+                save_replay(p, model.spec, F_r, state,
+                            history_F=[r.F for r in good] or None, note=note)
                 row["replay"] = str(p)
     return row
+
+
+def _state_before(model, case: dict, step: int):
+    """The committed state after ``step − 1`` steps of the case's path (the same increments:
+    the path run again to there; the initial state before step 1), or None."""
+    n = case["steps"]
+    if step <= 1:
+        return model.initial_state(1)
+    F_end = None
+    if case["F"] is not None:
+        F_end = np.eye(2) + (step - 1) / n * (np.array(case["F"]) - np.eye(2))
+    strain = None if case["strain"] is None else case["strain"] * (step - 1) / n
+    res = run_load_path(model, case["path"], strain, step - 1, F_end=F_end,
+                        options=LoadPathOptions(max_halvings=6))
+    return res.state if res.completed else None
 
 
 class _CaseTimeout(Exception):
