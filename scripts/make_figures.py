@@ -229,7 +229,9 @@ def case2_models():
                [(C2 / "forces_3x5_500f_energy.csv", E2, "500 fibrils, energy", "k-o", {}),
                 (C2 / "forces_3x5_850f_energy.csv", E2, "850 fibrils, energy", "C0-s", {}),
                 (C2 / "forces_3x5_500f_chord.csv", E2, "500 fibrils, chord (eq. 16)", "C3--^",
-                 {})]),
+                 {}),
+                (C2 / "forces_3x5_500f_chord_merge1e-3.csv", E2,
+                 "500 fibrils, chord, short segments merged (1e-3)", "C1:v", {})]),
     ]
 
 
