@@ -219,6 +219,33 @@ def _pivot_update(symmetric, zc, wc, dinv, lx, ux, dk):
             wc[p] = 0.0
 
 
+@njit(cache=True)
+def _start_row(T, k, up_ptr, up_idx, pos, pos_diag, z, D):
+    """Row k's entries above the diagonal into z (their data positions ``pos``: ``pos_up``
+    for A[i, k], ``pos_lo`` for A[k, i]) and its diagonal into D[k]."""
+    npts = D.shape[1]
+    for e in range(up_ptr[k], up_ptr[k + 1]):
+        i = up_idx[e]
+        a = pos[e]
+        for p in range(npts):
+            z[i, p] = T[a, p]
+    dk = pos_diag[k]
+    for p in range(npts):
+        D[k, p] = T[dk, p]
+
+
+@njit(cache=True)
+def _pivot_inverse(dk, dinv, singular):
+    """1 / D_k per point (0 and ``singular`` marked where a pivot is exactly zero)."""
+    for p in range(dk.shape[0]):
+        d = dk[p]
+        if d == 0.0:
+            singular[p] = True
+            dinv[p] = 0.0
+        else:
+            dinv[p] = 1.0 / d
+
+
 @njit(cache=True, fastmath={"contract"})
 def _axpy2(y, a0, x0, a1, x1):
     """y -= a0 * x0 + a1 * x1, in that order (the same rounding as two :func:`_axpy`)."""
@@ -248,14 +275,7 @@ def _numeric_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched
     for p in range(npts):
         singular[p] = False
     for k in range(n):
-        for e in range(up_ptr[k], up_ptr[k + 1]):
-            i = up_idx[e]
-            a = pos_up[e]
-            for p in range(npts):
-                z[i, p] = T[a, p]
-        dk = pos_diag[k]
-        for p in range(npts):
-            D[k, p] = T[dk, p]
+        _start_row(T, k, up_ptr, up_idx, pos_up, pos_diag, z, D)
         s = sched_ptr[k]
         while s < sched_ptr[k + 1]:
             w = run_len[s]
@@ -299,13 +319,7 @@ def _numeric_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched
                 _pivot_update(True, z[c], z[c], Dinv[c], Lx[sched_slot[s + i]],
                               Lx[sched_slot[s + i]], D[k])
             s += w
-        for p in range(npts):
-            d = D[k, p]
-            if d == 0.0:
-                singular[p] = True
-                Dinv[k, p] = 0.0
-            else:
-                Dinv[k, p] = 1.0 / d
+        _pivot_inverse(D[k], Dinv[k], singular)
 
 
 @njit(cache=True)
@@ -321,18 +335,9 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
     for p in range(npts):
         singular[p] = False
     for k in range(n):
-        for e in range(up_ptr[k], up_ptr[k + 1]):
-            i = up_idx[e]
-            a = pos_up[e]
-            for p in range(npts):
-                z[i, p] = T[a, p]
-            if not symmetric:
-                b = pos_lo[e]
-                for p in range(npts):
-                    w[i, p] = T[b, p]
-        dk = pos_diag[k]
-        for p in range(npts):
-            D[k, p] = T[dk, p]
+        _start_row(T, k, up_ptr, up_idx, pos_up, pos_diag, z, D)
+        if not symmetric:
+            _start_row(T, k, up_ptr, up_idx, pos_lo, pos_diag, w, D)
         for s in range(sched_ptr[k], sched_ptr[k + 1]):
             c = sched_col[s]
             slot = sched_slot[s]
@@ -364,13 +369,7 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
                         D[k, p] -= wp * u
                         w[c, p] = 0.0
                     z[c, p] = 0.0
-        for p in range(npts):
-            d = D[k, p]
-            if d == 0.0:
-                singular[p] = True
-                Dinv[k, p] = 0.0
-            else:
-                Dinv[k, p] = 1.0 / d
+        _pivot_inverse(D[k], Dinv[k], singular)
 
 
 @njit(cache=True)
