@@ -623,6 +623,12 @@ class NewtonOptions:
             below this many times the current one (a non-monotone test: see there).
         mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
             applied after a singular factorisation; a shift relaxed below it is dropped.
+        mu_first: where the start of a solve (its first iteration) is not positive definite,
+            the shift search goes on from here (×10) instead of from ``mu0``: such a start (a
+            boundary jump that compresses segments: their negative geometric stiffness is of the
+            order of the law's) needed a shift ≥ 1e-1 at every point sampled (scene-2 drive,
+            500 fibrils, F moved by 1e-2 and 3e-2: 237 points), so the tries from 1e-8 up were
+            six wasted factorisations per point (``docs/performance.md``).
         mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
             further rejection. 1e-2 took 20-35 % fewer iterations on the buckling-prone points
             of scene 2 (same states there), but in the FE² runs it led other points to other
@@ -649,6 +655,7 @@ class NewtonOptions:
     max_dstretch: float = 0.2
     ls_max: int = 8
     mu0: float = 1e-8
+    mu_first: float = 1e-2
     mu_reject: float = 1e-6
     xtol: float = 1e-12
     max_gap_closure: float = 0.5
@@ -1082,9 +1089,10 @@ def solve_equilibrium(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
     return _result(mech, xf, conv, its, mu, g, Kl, T, thr, nfact, factors, t0)
 
 
-def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
+def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None, first=False):
     """Steps ``d = −(K_ii + μ k I)⁻¹ g`` of the points ``active`` with, per point, the smallest
-    shift μ (×10 from ``opts.mu0``, up to 30 tries) for which the factorisation has no negative
+    shift μ (×10 from ``opts.mu0``, or from ``opts.mu_first`` on a solve's ``first`` iteration;
+    up to 30 tries) for which the factorisation has no negative
     pivot: positive definite for symmetric K_ii (a descent direction of the energy); for the
     chord model's LDU, all pivots positive. ``mu`` is raised in place. Each round's
     factorisation is used at once and dropped (memory: one at a time), or kept in ``factors``
@@ -1114,7 +1122,7 @@ def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None):
                 factors.add(lu, active[todo])
         del lu
         bad = todo[~pd]
-        mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu0)
+        mu[active[bad]] = np.maximum(mu[active[bad]] * 10.0, opts.mu_first if first else opts.mu0)
         todo = bad
     return dx, have, nfact
 
@@ -1211,7 +1219,8 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
         active = active[~done]
         if len(active) == 0 or it == max_iter:
             break
-        dx, have, nf = _shifted_directions(mech, Kl, g, active, mu, kscale, opts, factors)
+        dx, have, nf = _shifted_directions(mech, Kl, g, active, mu, kscale, opts, factors,
+                                           first=it == 0)
         nfact += nf
         if log.isEnabledFor(logging.DEBUG) and len(active) <= 4:
             log.debug("%s it %d: residual %s, shift %s", accept, it,

@@ -221,3 +221,31 @@ def test_hard_case_aligned_network_loaded_across_axis(rotation):
     # fibrils reorient toward the stretch: Ω_xx grows
     Oxx = [r.extras["Omega"][0, 0, 0] for r in rs if r.converged.all()]
     assert Oxx[-1] > Oxx[0]
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_first_shift_skips_the_hopeless_tries(backend):
+    """An indefinite start (compressed, jittered scene-2-like network) needs a shift ≥ 1e-1:
+    starting the first iteration's search at ``mu_first`` = 1e-2 finds the same shifts as the
+    search from ``mu0`` = 1e-8, so the same states and iterations, with fewer factorisations."""
+    from fe2_dolfinx.micro import backend as B
+    from fe2_dolfinx.micro.equilibrium import minimize_energy
+    if backend == "numba" and not B.numba_available():
+        pytest.skip("numba not importable")
+    net = generated(150, 0.3, 88.0, seed=1)
+    topo = NetworkTopology(net, "energy")
+    mech = NetworkMechanics(topo, ExponentialLaw(alpha=40.0, beta=6.0), AngularSpring(K=0.005),
+                            backend=backend)
+    Fs = [np.diag([0.97, 1.0]), np.diag([1.0, 0.96]), np.array([[1.0, 0.05], [0.0, 0.98]]),
+          np.diag([0.95, 0.95])]
+    x = np.stack([0.5 + (net.nodes - 0.5) @ F.T for F in Fs])
+    rng = np.random.default_rng(3)
+    x[:, topo.fnodes] += 2e-4 * rng.standard_normal(x[:, topo.fnodes].shape)
+    ev = mech.evaluate(x, None, need_K=True)
+    assert np.all(mech.factorize(ev["K"], rows=np.arange(len(x))).negative_pivots() > 0)
+    old = minimize_energy(mech, x, None, NewtonOptions(mu_first=1e-8))
+    new = minimize_energy(mech, x, None, NewtonOptions(mu_first=1e-2))
+    assert old.converged.all() and new.converged.all()
+    assert np.array_equal(old.iterations, new.iterations)
+    assert np.array_equal(old.x, new.x)
+    assert new.factorizations < old.factorizations
