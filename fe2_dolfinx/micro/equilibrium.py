@@ -437,9 +437,11 @@ class NetworkMechanics:
             vals[:, topo.diag_ii] += np.asarray(shift)[:, None]
         return SuperLUBatch(topo, vals)
 
-    def step_scale(self, xf, dx, opts, theta) -> np.ndarray:
+    def step_scale(self, xf, dx, opts, theta, kink: bool = False) -> np.ndarray:
         """(k,) largest factor ≤ 1 keeping each step within the trust limits of ``opts``
-        (``theta`` (k, n_triples): the angles at ``xf``, for the angular-gap limit)."""
+        (``theta`` (k, n_triples): the angles at ``xf``, for the angular-gap limit; ``kink``:
+        also the barrier-kink limit ``opts.kink_landing``, see :func:`_step_scale`)."""
+        land = float(opts.kink_landing) if kink and self.angular is not None else 0.0
         if self.compiled:
             from .kernels import step_scale
             kd = self.topo.kernel_data
@@ -450,9 +452,10 @@ class NetworkMechanics:
                        else kd["tri"][:0], kd["degenerate"],
                        np.ascontiguousarray(theta, np.float64).reshape(len(out), nt),
                        float(opts.max_step), float(opts.max_rotation), float(opts.max_dstretch),
-                       float(opts.max_gap_closure), out)
+                       float(opts.max_gap_closure), self._theta_b, land, out)
             return out
-        return _step_scale(self.topo, xf, dx, opts, theta if self.angular is not None else None)
+        return _step_scale(self.topo, xf, dx, opts, theta if self.angular is not None else None,
+                           self._theta_b if land > 0 else None, land)
 
     def _evaluate_numpy(self, x, cap, need_K, need_dcap, theta_ref):
         topo = self.topo
@@ -621,24 +624,17 @@ class NewtonOptions:
             accepted, 12 iterations instead of 3; ``docs/performance.md``).
         nonmonotone: :func:`solve_stabilized` accepts a step whose scaled residual norm is
             below this many times the current one (a non-monotone test: see there).
-        mu0: initial Levenberg-Marquardt shift (relative to the law's stiffness αβ / mean L0)
-            applied after a singular factorisation; a shift relaxed below it is dropped.
-        mu_reject: the shift after a rejected step (line search exhausted), raised ×10 per
-            further rejection. 1e-2 took 20-35 % fewer iterations on the buckling-prone points
-            of scene 2 (same states there), but in the FE² runs it led other points to other
-            equilibria between macro iterations and the macro Newton stalled (scene 2,
-            3 × 5 and 9 × 15 meshes, at 14.75 % strain: 6 and 15+ SNES iterations instead of
-            4 and 3); the default stays 1e-6 (``docs/performance.md``).
-        xtol: also converged when the Newton correction is below xtol and the residual is below
-            sqrt(rtol) · force scale (a residual floor from stiff short-segment springs).
-        rtol_start: the initial guess itself is accepted (0 iterations) only below this
-            residual; above it at least one Newton correction is made. With ``rtol`` here, a
-            warm start after a tiny boundary move (late macro Newton iterations) came back
-            uncorrected with a response wrong by 0.1 % in dP/dF (central differences at
-            h = 1e-9 on a 60-fibril RVE: 1.1e-3 against the tangent; 4e-7 with a correction),
-            and the macro Newton converged linearly below |R| ≈ 1e-7 (tiny scene 2: 9 SNES
-            iterations in the first step instead of 3). 1e-12 is 1000× below ``rtol``: one
-            Newton step from a residual ~rtol lands near rtol², far below it.
+        kink_landing: :func:`solve_stabilized` only: a step may carry an angular pair's
+            linearised angle across its barrier angle θ_b by at most this fraction of θ_b
+            (0: no such limit, the solver as it was). The barrier's moment is C0 at θ_b, its
+            stiffness jumps there from 0 to 2 K_b / θ_b², times 1/L² on a segment of length
+            L: on a segment 2e-5 long, folded onto its neighbour by the chord force, 2e12,
+            with the equilibrium 1e-14 inside θ_b. Stiffness from outside the barrier
+            predicts no resistance, the full step lands deep inside, and the residual there
+            grows linearly with the step length, so halving cannot find an acceptable step;
+            the iterates bounced across the kink and stalled at the iteration cap (scene 1,
+            chord model, 270-1130 fibrils). Landing next to the kink, the next stiffness is
+            that of the barrier side (``docs/theory.md`` §2).
     """
 
     rtol: float = 1e-9
@@ -653,6 +649,7 @@ class NewtonOptions:
     xtol: float = 1e-12
     max_gap_closure: float = 0.5
     nonmonotone: float = 10.0
+    kink_landing: float = 1e-6
 
 
 @dataclass
@@ -899,10 +896,13 @@ def _merit(mech, g, T):
     return np.linalg.norm(g[:, mech.topo.fdofs], axis=1) / _force_scale(mech, T)
 
 
-def _step_scale(topo, xf, dx, opts, theta=None):
+def _step_scale(topo, xf, dx, opts, theta=None, theta_b=None, kink_landing=0.0):
     """Largest factor ≤ 1 keeping the step within the trust limits of ``opts`` (per point);
     with the angles ``theta`` (n, n_triples) at ``xf`` also the angular-gap limit
-    (``opts.max_gap_closure``)."""
+    (``opts.max_gap_closure``); with the barrier angles ``theta_b`` (n_triples,) and
+    ``kink_landing`` > 0 also the barrier-kink limit: a pair's linearised angle may cross its
+    θ_b only by ``kink_landing`` θ_b in one step (the step lands next to the kink of the
+    barrier's moment, where the next stiffness is that of the far side)."""
     n = xf.shape[0]
     mx = np.max(np.abs(dx), axis=1, initial=0.0)
     scale = np.where(mx > opts.max_step, opts.max_step / np.maximum(mx, 1e-300), 1.0)
@@ -936,6 +936,23 @@ def _step_scale(topo, xf, dx, opts, theta=None):
                        opts.max_gap_closure * gap / np.maximum(np.abs(dth), 1e-300))
         lim = np.min(lim, axis=1, initial=np.inf)
         scale = np.minimum(scale, np.minimum(lim, 1.0))
+    if theta is not None and theta_b is not None and kink_landing > 0 and len(t):
+        if not (opts.max_gap_closure > 0):     # dth not computed above
+            a = x[:, t[:, 1]] - x[:, t[:, 0]]
+            b = x[:, t[:, 2]] - x[:, t[:, 0]]
+            da = u[:, t[:, 1]] - u[:, t[:, 0]]
+            db = u[:, t[:, 2]] - u[:, t[:, 0]]
+            cross_a = a[..., 0] * da[..., 1] - a[..., 1] * da[..., 0]
+            cross_b = b[..., 0] * db[..., 1] - b[..., 1] * db[..., 0]
+            dth = (cross_b / np.maximum(np.einsum("pti,pti->pt", b, b), 1e-300)
+                   - cross_a / np.maximum(np.einsum("pti,pti->pt", a, a), 1e-300))
+        tbv = np.broadcast_to(theta_b, theta.shape)
+        out = theta > tbv
+        land = np.where(out, tbv * (1.0 - kink_landing), tbv * (1.0 + kink_landing))
+        crosses = ((tbv > 0) & ~topo.degenerate & (dth != 0)
+                   & np.where(out, theta + dth < land, (theta < tbv) & (theta + dth > land)))
+        lim = np.where(crosses, (land - theta) / np.where(dth == 0, 1.0, dth), np.inf)
+        scale = np.minimum(scale, np.minimum(np.min(lim, axis=1, initial=np.inf), 1.0))
     return scale
 
 
@@ -1218,7 +1235,8 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
                       np.array2string(res[active], precision=3),
                       np.array2string(mu[active], precision=1))
         its[active] += 1
-        dx *= mech.step_scale(xf[active], dx, opts, thr[active])[:, None]
+        dx *= mech.step_scale(xf[active], dx, opts, thr[active],
+                              kink=accept == "residual")[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))

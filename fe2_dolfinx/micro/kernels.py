@@ -285,12 +285,13 @@ def assemble(x, cap, theta_ref, seg, L0, tri, theta0, tb, degenerate, seg_dst, t
 
 @njit(cache=True)
 def step_scale(x, dx, fdofs, seg, L0, tri, degenerate, theta, max_step, max_rotation,
-               max_dstretch, max_gap_closure, out):
+               max_dstretch, max_gap_closure, tb, kink_landing, out):
     """Largest factor ≤ 1 keeping each point's step within the trust limits (per point): the
     compiled twin of ``equilibrium._step_scale``.
 
     x (n, ndof) positions, dx (n, nf) step on the free dofs ``fdofs``; tri (t, 3) angular
-    pairs (empty: no gap limit), theta (n, t) their angles at x; out (n,).
+    pairs (empty: no gap limit), theta (n, t) their angles at x; tb (t,) barrier angles and
+    kink_landing (0: off) for the barrier-kink limit; out (n,).
     """
     n = x.shape[0]
     ndof = x.shape[1]
@@ -332,7 +333,7 @@ def step_scale(x, dx, fdofs, seg, L0, tri, degenerate, theta, max_step, max_rota
             v = max_dstretch / (q if q > 1e-300 else 1e-300)
             if v < sc:
                 sc = v
-        if max_gap_closure > 0.0:
+        if max_gap_closure > 0.0 or kink_landing > 0.0:
             for t in range(tri.shape[0]):
                 if degenerate[t]:
                     continue
@@ -350,6 +351,22 @@ def step_scale(x, dx, fdofs, seg, L0, tri, degenerate, theta, max_step, max_rota
                 dth = ((b0 * db1 - b1 * db0) / (bb if bb > 1e-300 else 1e-300)
                        - (a0 * da1 - a1 * da0) / (aa if aa > 1e-300 else 1e-300))
                 th = theta[p, t]
+                if kink_landing > 0.0 and tb[t] > 0.0 and dth != 0.0:
+                    # the step may carry the pair across θ_b only by kink_landing θ_b
+                    if th > tb[t]:
+                        land = tb[t] * (1.0 - kink_landing)
+                        if th + dth < land:
+                            v = (land - th) / dth
+                            if v < sc:
+                                sc = v
+                    elif th < tb[t]:
+                        land = tb[t] * (1.0 + kink_landing)
+                        if th + dth > land:
+                            v = (land - th) / dth
+                            if v < sc:
+                                sc = v
+                if max_gap_closure <= 0.0:
+                    continue
                 gap = th if dth < 0 else TWO_PI - th
                 if gap <= 0.0:
                     continue

@@ -312,3 +312,31 @@ def test_backend_names_are_checked(monkeypatch):
         NetworkRVE(chain(3), backend="fortran")
     monkeypatch.setenv("FE2_MICRO_BACKEND", "numpy")
     assert NetworkRVE(chain(3)).backend == "numpy"
+
+
+def test_barrier_kink_step_limit_is_the_reference():
+    """The stabilised solver's step limit with the barrier-kink rule
+    (``NewtonOptions.kink_landing``): compiled and reference give the same factor, and the
+    rule binds on some of the random steps (pairs within reach of θ_b)."""
+    from fe2_dolfinx.micro.equilibrium import NewtonOptions
+    net = generated(60, seed=3)
+    topo = NetworkTopology(net, "chord")
+    mechs = {b: NetworkMechanics(topo, ExponentialLaw(), AngularSpring(K=0.005), backend=b)
+             for b in ("numpy", "numba")}
+    rng = np.random.default_rng(4)
+    n = 40
+    x = np.broadcast_to(net.nodes.ravel(), (n, topo.ndof)).copy()
+    ev = mechs["numpy"].evaluate(x.reshape(n, -1, 2), None, need_K=False)
+    # angles put next to θ_b (above and below), so that small steps cross it
+    tb = mechs["numpy"]._theta_b
+    theta = ev["theta"] + 0.0
+    pick = rng.integers(0, len(tb), size=(n, 5))
+    for p in range(n):
+        theta[p, pick[p]] = tb[pick[p]] * (1 + rng.uniform(-0.05, 0.05, 5))
+    dx = 1e-3 * rng.standard_normal((n, topo.nf))
+    opts = NewtonOptions()
+    s = {b: m.step_scale(x, dx, opts, theta, kink=True) for b, m in mechs.items()}
+    s0 = mechs["numpy"].step_scale(x, dx, opts, theta, kink=False)
+    np.testing.assert_allclose(s["numba"], s["numpy"], rtol=1e-12, atol=0)
+    assert np.count_nonzero(s["numpy"] < s0) >= 5
+    assert np.all(s["numpy"] <= s0)

@@ -221,3 +221,37 @@ def test_hard_case_aligned_network_loaded_across_axis(rotation):
     # fibrils reorient toward the stretch: Ω_xx grows
     Oxx = [r.extras["Omega"][0, 0, 0] for r in rs if r.converged.all()]
     assert Oxx[-1] > Oxx[0]
+
+
+def test_stabilized_step_lands_next_to_the_barrier_kink():
+    """A step of the stabilised solver that would carry a pair across its barrier angle θ_b
+    (where the barrier's moment has a kink: its stiffness jumps from 0 to 2 K_b / θ_b²) is
+    shortened so that the pair's linearised angle stops within ``kink_landing`` θ_b past it;
+    the residual Newton and the energy descent keep the plain limits."""
+    from fe2_dolfinx.micro.equilibrium import NewtonOptions, _step_scale
+    net = generated(60, seed=3)
+    topo = NetworkTopology(net, "chord")
+    mech = NetworkMechanics(topo, ExponentialLaw(), AngularSpring(K=0.005), backend="numpy")
+    x = net.nodes.reshape(1, -1).copy()
+    tb = mech._theta_b
+    free = np.zeros(topo.n_nodes, bool)
+    free[topo.fnodes] = True
+    t = int(np.flatnonzero((tb > 0) & free[topo.triples[:, 1]])[0])
+    o, m, _ = topo.triples[t]
+    # rotate m about o so that the pair's angle closes by 2 θ0 (linearised): a tiny step
+    # that crosses θ_b by far
+    a = x.reshape(-1, 2)[m] - x.reshape(-1, 2)[o]
+    full = np.zeros(topo.ndof)
+    full[2 * m:2 * m + 2] = 1e-6 * np.array([-a[1], a[0]]) / np.dot(a, a) ** 0.5
+    dx = full[topo.fdofs][None]
+    theta = np.broadcast_to(topo.theta0, (1, len(tb))).copy()
+    theta[0, t] = tb[t] * 1.001                   # just outside the barrier
+    dth = 1e-6 / np.linalg.norm(a)                # the linearised opening of the step
+    opts = NewtonOptions()
+    plain = _step_scale(topo, x, dx, opts, theta)[0]
+    s = _step_scale(topo, x, dx, opts, theta, tb, opts.kink_landing)[0]
+    assert plain == 1.0 and s < 0.9
+    # the pair closes by s·dθ: it lands at θ_b (1 − kink_landing)
+    landed = theta[0, t] - s * dth
+    assert landed == pytest.approx(tb[t] * (1 - opts.kink_landing), rel=1e-9)
+    assert mech.step_scale(x, dx, opts, theta, kink=False)[0] == plain

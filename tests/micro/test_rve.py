@@ -245,3 +245,40 @@ def test_closed_form_q_weight_derivatives_match_the_complex_step(q_form):
         for a, b in zip(m._q_weights_derivative(F, HH, n_modes),
                         m._q_weights_derivative_cs(F, HH, n_modes)):
             assert np.max(np.abs(a - b)) <= 1e-13 * max(np.max(np.abs(b)), 1.0)
+
+
+def _scene1_chord_270():
+    """Scene 1's 270-fibril network κ = 2 along x, seed 150 (hard-case suite), chord model:
+    it keeps segments down to 1e-5 long, one of which folds onto its neighbour into the
+    crossing barrier at 3 % strip-biaxial extension."""
+    from fe2_dolfinx.micro.registry import create_model
+    return lambda **kw: create_model(
+        "network", alpha=40.0, beta=6.0, K=0.005, cap="macro", cap_offset=0.05,
+        theta_barrier=0.01, rotation="chord",
+        generate=dict(fibrils=270, kappa=2.0, mean_angle=0.0, seed=150), **kw)
+
+
+def test_chord_model_converges_with_a_short_segment_in_the_barrier():
+    """The stabilised solver (default: the barrier-kink step limit) takes the chord model's
+    first 3 % step in one evaluation, to a stable state (the solver without the limit fails
+    there: ``test_chord_model_without_the_kink_limit_fails_there``)."""
+    make = _scene1_chord_270()
+    rve = make()
+    assert np.min(rve.topo.L0) < 1e-4
+    r = rve.evaluate(Kinematics(np.diag([1.03, 1.0])[None]), rve.initial_state(1),
+                     Want(tangent=True))
+    assert r.converged[0] and r.stable[0]
+    assert r.iterations[0] < 600
+
+
+@pytest.mark.slow
+def test_chord_model_without_the_kink_limit_fails_there():
+    """The same step with ``kink_landing = 0`` (the solver as it was): the iterates bounce
+    across the kink of the barrier moment on the short segment and the residual stalls."""
+    import dataclasses
+    make = _scene1_chord_270()
+    rve = make()
+    rve.newton = dataclasses.replace(rve.newton, kink_landing=0.0)
+    r = rve.evaluate(Kinematics(np.diag([1.03, 1.0])[None]), rve.initial_state(1),
+                     Want(tangent=True))
+    assert not r.converged[0]
