@@ -454,7 +454,7 @@ _NEWTON_RANGES = {"rtol": (0.0, 1.0, True), "rtol_start": (0.0, 1.0, False),
                   "ls_max": (0, 100, False), "mu0": (0.0, 1e6, True),
                   "mu_first": (0.0, 1e6, True), "mu_reject": (0.0, 1e6, True),
                   "xtol": (0.0, 1.0, False),
-                  "max_gap_closure": (0.0, 1.0, False)}
+                  "max_gap_closure": (0.0, 1.0, False), "kink_landing": (0.0, 1.0, False)}
 
 
 def _newton_options(newton):
