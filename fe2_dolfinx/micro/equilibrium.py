@@ -648,7 +648,10 @@ class NewtonOptions:
             and the macro Newton converged linearly below |R| ≈ 1e-7 (tiny scene 2: 9 SNES
             iterations in the first step instead of 3). 1e-12 is 1000× below ``rtol``: one
             Newton step from a residual ~rtol lands near rtol², far below it.
-        kink_landing: :func:`solve_stabilized` only: a step may carry an angular pair's
+        kink_landing: the descents (:func:`solve_stabilized` at every step,
+            :func:`minimize_energy` at a point's steps after its first shortened or rejected
+            one, so that a descent that never meets the kink takes the steps it took without
+            the rule): a step may carry an angular pair's
             linearised angle across its barrier angle θ_b by at most this fraction of θ_b
             (0: no such limit, the solver as it was). The barrier's moment is C0 at θ_b, its
             stiffness jumps there from 0 to 2 K_b / θ_b², times 1/L² on a segment of length
@@ -658,7 +661,14 @@ class NewtonOptions:
             grows linearly with the step length, so halving cannot find an acceptable step;
             the iterates bounced across the kink and stalled at the iteration cap (scene 1,
             chord model, 270-1130 fibrils). Landing next to the kink, the next stiffness is
-            that of the barrier side (``docs/theory.md`` §2).
+            that of the barrier side (``docs/theory.md`` §2). The energy descent stalled the
+            same way (its Armijo test accepts only ever shorter steps across the kink): the 14
+            failed points of scene 2 at the paper's resolution (41-46 % strain, next to the
+            grips, one segment in the compression barrier: 954-1091 iterations to the cap,
+            each a cut-back of the macro step) converge with the rule in 79-547 iterations,
+            stable (their replay files). On the scene-2 drive with F moved by 1e-3 / 1e-2 /
+            3e-2 from the converged state (64 points) it took 0 / 0.5 / 3.5 % more iterations
+            than without it, P within 2e-13 / 2e-10 / 1.2e-9.
     """
 
     rtol: float = 1e-9
@@ -1244,6 +1254,7 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
     merit = _merit(mech, g, T)
     nfact = 0
     factors = None if mech.compiled else FactorCache(n, topo.nf)
+    kinked = np.zeros(n, bool)      # energy descent: the points that took a shortened step
     active = np.flatnonzero(np.isfinite(res))
     if topo.nf == 0:
         conv[:] = True
@@ -1262,8 +1273,11 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
                       np.array2string(res[active], precision=3),
                       np.array2string(mu[active], precision=1))
         its[active] += 1
-        dx *= mech.step_scale(xf[active], dx, opts, thr[active],
-                              kink=accept == "residual")[:, None]
+        sc = mech.step_scale(xf[active], dx, opts, thr[active], kink=accept == "residual")
+        kp = np.flatnonzero(kinked[active]) if accept == "energy" else []
+        if len(kp):     # the energy descent: the kink limit once a step was not taken in full
+            sc[kp] = mech.step_scale(xf[active[kp]], dx[kp], opts, thr[active[kp]], kink=True)
+        dx *= sc[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))
@@ -1312,6 +1326,8 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
         full = active[~pending & have & (alpha == 1.0)]
         mu[full] = np.where(mu[full] / 10.0 < opts.mu0, 0.0, mu[full] / 10.0)
         mu[rejected] = np.maximum(mu[rejected] * 10.0, opts.mu0 * 100)
+        kinked[active[~pending & have & (alpha < 1.0)]] = True
+        kinked[rejected] = True
         # residual floor, as in solve_equilibrium: the descent step vanishes while the residual
         # is small but not tiny (stiff short-segment springs)
         floor = small & (res[active] <= np.sqrt(opts.rtol))

@@ -1,4 +1,6 @@
 """Network equilibrium: exact Jacobian, closed forms, lattices, rigid motions, Hill-Mandel."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -283,3 +285,37 @@ def test_stabilized_step_lands_next_to_the_barrier_kink():
     landed = theta[0, t] - s * dth
     assert landed == pytest.approx(tb[t] * (1 - opts.kink_landing), rel=1e-9)
     assert mech.step_scale(x, dx, opts, theta, kink=False)[0] == plain
+
+
+_KINK_REPLAY = Path(__file__).parent / "data" / "scene2_grip_energy_kink.npz"
+
+
+def _kink_replay(kink_landing):
+    import dataclasses
+
+    from fe2_dolfinx.micro.protocol import Kinematics
+    from fe2_dolfinx.micro.replay import load_replay, run_replay
+    model, rec, resp = run_replay(_KINK_REPLAY)
+    if kink_landing is None:
+        return resp
+    model.newton = dataclasses.replace(model.newton, kink_landing=kink_landing)
+    H = None if rec["H"] is None else rec["H"][None]
+    return model.evaluate(Kinematics(rec["F"][None], H), load_replay(_KINK_REPLAY)["state"],
+                          Want(tangent=True))
+
+
+def test_energy_descent_lands_at_the_barrier_kink():
+    """A point of scene 2 at the paper's resolution (500 fibrils, energy rotation, next to the
+    top grip at 43 % strain) whose descent stalled at the crossing barrier's kink, one
+    segment in the compression barrier, to the iteration cap (its replay file, written by the
+    run): with the kink limit after a shortened step it converges to a stable state."""
+    resp = _kink_replay(None)
+    assert bool(resp.converged[0]) and bool(resp.stable[0])
+    assert int(resp.iterations[0]) < 300
+
+
+@pytest.mark.slow
+def test_energy_descent_without_the_kink_limit_stalls_there():
+    """The same point with ``kink_landing = 0`` (the limits as they were): the iteration cap."""
+    resp = _kink_replay(0.0)
+    assert not bool(resp.converged[0])
