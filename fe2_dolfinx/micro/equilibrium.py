@@ -437,11 +437,13 @@ class NetworkMechanics:
             vals[:, topo.diag_ii] += np.asarray(shift)[:, None]
         return SuperLUBatch(topo, vals)
 
-    def step_scale(self, xf, dx, opts, theta, kink: bool = False) -> np.ndarray:
+    def step_scale(self, xf, dx, opts, theta, kink=False) -> np.ndarray:
         """(k,) largest factor ≤ 1 keeping each step within the trust limits of ``opts``
         (``theta`` (k, n_triples): the angles at ``xf``, for the angular-gap limit; ``kink``:
-        also the barrier-kink limit ``opts.kink_landing``, see :func:`_step_scale`)."""
+        also the barrier-kink limit ``opts.kink_landing``, see :func:`_step_scale`: ``"in"``
+        on crossings into the barrier, ``True`` or ``"both"`` on crossings either way)."""
         land = float(opts.kink_landing) if kink and self.angular is not None else 0.0
+        both = kink is True or kink == "both"
         if self.compiled:
             from .kernels import step_scale
             kd = self.topo.kernel_data
@@ -452,10 +454,10 @@ class NetworkMechanics:
                        else kd["tri"][:0], kd["degenerate"],
                        np.ascontiguousarray(theta, np.float64).reshape(len(out), nt),
                        float(opts.max_step), float(opts.max_rotation), float(opts.max_dstretch),
-                       float(opts.max_gap_closure), self._theta_b, land, out)
+                       float(opts.max_gap_closure), self._theta_b, land, both, out)
             return out
         return _step_scale(self.topo, xf, dx, opts, theta if self.angular is not None else None,
-                           self._theta_b if land > 0 else None, land)
+                           self._theta_b if land > 0 else None, land, both)
 
     def _evaluate_numpy(self, x, cap, need_K, need_dcap, theta_ref):
         topo = self.topo
@@ -648,12 +650,12 @@ class NewtonOptions:
             and the macro Newton converged linearly below |R| ≈ 1e-7 (tiny scene 2: 9 SNES
             iterations in the first step instead of 3). 1e-12 is 1000× below ``rtol``: one
             Newton step from a residual ~rtol lands near rtol², far below it.
-        kink_landing: the descents (:func:`solve_stabilized` at every step,
-            :func:`minimize_energy` at a point's steps after its first shortened or rejected
-            one, so that a descent that never meets the kink takes the steps it took without
-            the rule): a step may carry an angular pair's
-            linearised angle across its barrier angle θ_b by at most this fraction of θ_b
-            (0: no such limit, the solver as it was). The barrier's moment is C0 at θ_b, its
+        kink_landing: a step may carry an angular pair's linearised angle across its barrier
+            angle θ_b by at most this fraction of θ_b (0: no such limit, the solvers as they
+            were). :func:`solve_stabilized`: at every step, into the barrier and out of it;
+            :func:`minimize_energy`: into the barrier only, at a point's steps after its first
+            shortened or rejected one (a descent that never meets the kink takes the steps it
+            took without the rule). The barrier's moment is C0 at θ_b, its
             stiffness jumps there from 0 to 2 K_b / θ_b², times 1/L² on a segment of length
             L: on a segment 2e-5 long, folded onto its neighbour by the chord force, 2e12,
             with the equilibrium 1e-14 inside θ_b. Stiffness from outside the barrier
@@ -662,13 +664,15 @@ class NewtonOptions:
             the iterates bounced across the kink and stalled at the iteration cap (scene 1,
             chord model, 270-1130 fibrils). Landing next to the kink, the next stiffness is
             that of the barrier side (``docs/theory.md`` §2). The energy descent stalled the
-            same way (its Armijo test accepts only ever shorter steps across the kink): the 14
-            failed points of scene 2 at the paper's resolution (41-46 % strain, next to the
-            grips, one segment in the compression barrier: 954-1091 iterations to the cap,
-            each a cut-back of the macro step) converge with the rule in 79-547 iterations,
-            stable (their replay files). On the scene-2 drive with F moved by 1e-3 / 1e-2 /
-            3e-2 from the converged state (64 points) it took 0 / 0.5 / 3.5 % more iterations
-            than without it, P within 2e-13 / 2e-10 / 1.2e-9.
+            same way: the 14 failed points of scene 2 at the paper's resolution (41-46 %
+            strain, at the free edges next to the grips, one segment in the compression
+            barrier: 954-1091 iterations to the cap, each a cut-back of the macro step)
+            converge with the inward limit in 59-318 iterations, stable (their replays). Limiting the way
+            out as well made 12 other points of that scene bounce across the kink where their
+            equilibrium lies just outside it (iteration cap; 28-49 iterations with the inward
+            limit alone). On the scene-2 drive with F moved by 1e-3 / 1e-2 / 3e-2 from the
+            converged state (64 points) the energy descent took 134 / 374 / 1099 iterations
+            against 134 / 373 / 1114 without the rule, P within 2e-13 / 2e-10 / 1.2e-9.
     """
 
     rtol: float = 1e-9
@@ -931,12 +935,13 @@ def _merit(mech, g, T):
     return np.linalg.norm(g[:, mech.topo.fdofs], axis=1) / _force_scale(mech, T)
 
 
-def _step_scale(topo, xf, dx, opts, theta=None, theta_b=None, kink_landing=0.0):
+def _step_scale(topo, xf, dx, opts, theta=None, theta_b=None, kink_landing=0.0, kink_out=True):
     """Largest factor ≤ 1 keeping the step within the trust limits of ``opts`` (per point);
     with the angles ``theta`` (n, n_triples) at ``xf`` also the angular-gap limit
     (``opts.max_gap_closure``); with the barrier angles ``theta_b`` (n_triples,) and
     ``kink_landing`` > 0 also the barrier-kink limit: a pair's linearised angle may cross its
-    θ_b only by ``kink_landing`` θ_b in one step (the step lands next to the kink of the
+    θ_b only by ``kink_landing`` θ_b in one step (into the barrier; out of it too with
+    ``kink_out``; the step lands next to the kink of the
     barrier's moment, where the next stiffness is that of the far side)."""
     n = xf.shape[0]
     mx = np.max(np.abs(dx), axis=1, initial=0.0)
@@ -985,7 +990,8 @@ def _step_scale(topo, xf, dx, opts, theta=None, theta_b=None, kink_landing=0.0):
         out = theta > tbv
         land = np.where(out, tbv * (1.0 - kink_landing), tbv * (1.0 + kink_landing))
         crosses = ((tbv > 0) & ~topo.degenerate & (dth != 0)
-                   & np.where(out, theta + dth < land, (theta < tbv) & (theta + dth > land)))
+                   & np.where(out, theta + dth < land,
+                              kink_out & (theta < tbv) & (theta + dth > land)))
         lim = np.where(crosses, (land - theta) / np.where(dth == 0, 1.0, dth), np.inf)
         scale = np.minimum(scale, np.minimum(np.min(lim, axis=1, initial=np.inf), 1.0))
     return scale
@@ -1273,10 +1279,11 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
                       np.array2string(res[active], precision=3),
                       np.array2string(mu[active], precision=1))
         its[active] += 1
-        sc = mech.step_scale(xf[active], dx, opts, thr[active], kink=accept == "residual")
+        sc = mech.step_scale(xf[active], dx, opts, thr[active],
+                             kink="both" if accept == "residual" else False)
         kp = np.flatnonzero(kinked[active]) if accept == "energy" else []
         if len(kp):     # the energy descent: the kink limit once a step was not taken in full
-            sc[kp] = mech.step_scale(xf[active[kp]], dx[kp], opts, thr[active[kp]], kink=True)
+            sc[kp] = mech.step_scale(xf[active[kp]], dx[kp], opts, thr[active[kp]], kink="in")
         dx *= sc[:, None]
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)

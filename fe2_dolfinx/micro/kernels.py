@@ -285,13 +285,14 @@ def assemble(x, cap, theta_ref, seg, L0, tri, theta0, tb, degenerate, seg_dst, t
 
 @njit(cache=True)
 def step_scale(x, dx, fdofs, seg, L0, tri, degenerate, theta, max_step, max_rotation,
-               max_dstretch, max_gap_closure, tb, kink_landing, out):
+               max_dstretch, max_gap_closure, tb, kink_landing, kink_out, out):
     """Largest factor ≤ 1 keeping each point's step within the trust limits (per point): the
     compiled twin of ``equilibrium._step_scale``.
 
     x (n, ndof) positions, dx (n, nf) step on the free dofs ``fdofs``; tri (t, 3) angular
     pairs (empty: no gap limit), theta (n, t) their angles at x; tb (t,) barrier angles and
-    kink_landing (0: off) for the barrier-kink limit; out (n,).
+    kink_landing (0: off) for the barrier-kink limit, on crossings into the barrier and, with
+    kink_out, out of it too; out (n,).
     """
     n = x.shape[0]
     ndof = x.shape[1]
@@ -359,7 +360,7 @@ def step_scale(x, dx, fdofs, seg, L0, tri, degenerate, theta, max_step, max_rota
                             v = (land - th) / dth
                             if v < sc:
                                 sc = v
-                    elif th < tb[t]:
+                    elif kink_out and th < tb[t]:
                         land = tb[t] * (1.0 + kink_landing)
                         if th + dth > land:
                             v = (land - th) / dth

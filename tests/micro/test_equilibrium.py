@@ -305,9 +305,9 @@ def _kink_replay(kink_landing):
 
 
 def test_energy_descent_lands_at_the_barrier_kink():
-    """A point of scene 2 at the paper's resolution (500 fibrils, energy rotation, next to the
-    top grip at 43 % strain) whose descent stalled at the crossing barrier's kink, one
-    segment in the compression barrier, to the iteration cap (its replay file, written by the
+    """A point of scene 2 at the paper's resolution (500 fibrils, energy rotation, at the
+    top free edge next to the pulled grip, 43 % strain) whose descent stalled at the crossing
+    barrier's kink, one segment in the compression barrier, to the iteration cap (its replay file, written by the
     run): with the kink limit after a shortened step it converges to a stable state."""
     resp = _kink_replay(None)
     assert bool(resp.converged[0]) and bool(resp.stable[0])
@@ -319,3 +319,14 @@ def test_energy_descent_without_the_kink_limit_stalls_there():
     """The same point with ``kink_landing = 0`` (the limits as they were): the iteration cap."""
     resp = _kink_replay(0.0)
     assert not bool(resp.converged[0])
+
+
+def test_energy_descent_limits_only_the_way_into_the_barrier():
+    """A point of the same scene whose equilibrium lies just outside θ_b (at 36 % strain, near
+    the bottom free edge): with the kink limit on crossings out of the barrier as well, the
+    iterates bounced across the kink to the iteration cap (measured); with the inward limit
+    alone it converges, stable, in a few tens of iterations."""
+    from fe2_dolfinx.micro.replay import run_replay
+    _, _, resp = run_replay(Path(__file__).parent / "data" / "scene2_energy_kink_outside.npz")
+    assert bool(resp.converged[0]) and bool(resp.stable[0])
+    assert int(resp.iterations[0]) < 100
