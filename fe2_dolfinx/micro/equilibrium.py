@@ -961,7 +961,9 @@ def _step_scale(topo, xf, dx, opts, theta=None, theta_b=None, kink_landing=0.0, 
     scale = np.minimum(scale, np.where(r > opts.max_rotation, opts.max_rotation / np.maximum(r, 1e-300), 1.0))
     scale = np.minimum(scale, np.where(q > opts.max_dstretch, opts.max_dstretch / np.maximum(q, 1e-300), 1.0))
     t = topo.triples
-    if theta is not None and opts.max_gap_closure > 0 and len(t):
+    gap_limit = theta is not None and opts.max_gap_closure > 0 and len(t)
+    kink_limit = theta is not None and theta_b is not None and kink_landing > 0 and len(t)
+    if gap_limit or kink_limit:
         # linearised angle change of each pair: dθ = ∇θ · u = p_b · δb − p_a · δa
         a = x[:, t[:, 1]] - x[:, t[:, 0]]
         b = x[:, t[:, 2]] - x[:, t[:, 0]]
@@ -971,21 +973,13 @@ def _step_scale(topo, xf, dx, opts, theta=None, theta_b=None, kink_landing=0.0, 
         cross_b = b[..., 0] * db[..., 1] - b[..., 1] * db[..., 0]
         dth = (cross_b / np.maximum(np.einsum("pti,pti->pt", b, b), 1e-300)
                - cross_a / np.maximum(np.einsum("pti,pti->pt", a, a), 1e-300))
+    if gap_limit:
         gap = np.where(dth < 0, theta, TWO_PI - theta)
         lim = np.where(topo.degenerate | (gap <= 0), np.inf,
                        opts.max_gap_closure * gap / np.maximum(np.abs(dth), 1e-300))
         lim = np.min(lim, axis=1, initial=np.inf)
         scale = np.minimum(scale, np.minimum(lim, 1.0))
-    if theta is not None and theta_b is not None and kink_landing > 0 and len(t):
-        if not (opts.max_gap_closure > 0):     # dth not computed above
-            a = x[:, t[:, 1]] - x[:, t[:, 0]]
-            b = x[:, t[:, 2]] - x[:, t[:, 0]]
-            da = u[:, t[:, 1]] - u[:, t[:, 0]]
-            db = u[:, t[:, 2]] - u[:, t[:, 0]]
-            cross_a = a[..., 0] * da[..., 1] - a[..., 1] * da[..., 0]
-            cross_b = b[..., 0] * db[..., 1] - b[..., 1] * db[..., 0]
-            dth = (cross_b / np.maximum(np.einsum("pti,pti->pt", b, b), 1e-300)
-                   - cross_a / np.maximum(np.einsum("pti,pti->pt", a, a), 1e-300))
+    if kink_limit:
         tbv = np.broadcast_to(theta_b, theta.shape)
         out = theta > tbv
         land = np.where(out, tbv * (1.0 - kink_landing), tbv * (1.0 + kink_landing))
