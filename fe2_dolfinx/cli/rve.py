@@ -121,7 +121,8 @@ def _check(args) -> dict:
     c["averaging_length"] = _float("--averaging-length", args.averaging_length,
                                    what="a length > 0", ok=lambda v: v > 0)
     c["rtol"] = _float("--rtol", args.rtol, what="a tolerance in (0, 1)", ok=lambda v: 0 < v < 1)
-    c["max_iter"] = _int("--max-iter", args.max_iter, minimum=1)
+    c["max_iter"] = (None if args.max_iter is None
+                     else _int("--max-iter", args.max_iter, minimum=1))
     c["max_halvings"] = _int("--max-halvings", args.max_halvings, minimum=0)
     if args.merge_tol is None:
         c["merge_tol"] = 1e-3 if c["generate"] is not None else 1e-9
@@ -207,7 +208,9 @@ def _model(c, net):
         extra["max_substeps"] = 1
     model = NetworkRVE(net, law=law, angular=AngularSpring(K=c["K"]), rotation=c["rotation"],
                        cap=cap, averaging_length=c["averaging_length"],
-                       newton=NewtonOptions(rtol=c["rtol"], max_iter=c["max_iter"]),
+                       newton=NewtonOptions(rtol=c["rtol"], **(
+                           {} if c["max_iter"] is None else
+                           dict(max_iter=c["max_iter"], max_iter_stabilized=c["max_iter"]))),
                        backend=c["backend"], **extra)
     c["backend"] = model.backend            # the one that runs (recorded in provenance)
     return model
@@ -375,8 +378,9 @@ def add_parser(subparsers) -> None:
                    help="side of the averaging area in macro length units (default 1)")
     p.add_argument("--rtol", default="1e-9", metavar="R",
                    help="micro equilibrium tolerance, relative to the force scale (default 1e-9)")
-    p.add_argument("--max-iter", default="100", metavar="M",
-                   help="micro Newton iterations per solve (default 100)")
+    p.add_argument("--max-iter", default=None, metavar="M",
+                   help="micro iterations per solve (default: 100 for the energy model's "
+                        "descent, 300 for the chord model's stabilised Newton)")
     p.add_argument("--max-halvings", default="6", metavar="H",
                    help="step halvings allowed per load step before giving up (default 6)")
     p.add_argument("--merge-tol", default=None, metavar="TOL",

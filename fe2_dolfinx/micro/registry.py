@@ -449,7 +449,8 @@ def _parse_cap(cap):
 
 #: ranges of the micro Newton options (``newton = {...}``): key -> (lo, hi, lo_open)
 _NEWTON_RANGES = {"rtol": (0.0, 1.0, True), "rtol_start": (0.0, 1.0, False),
-                  "max_iter": (1, 100_000, False), "max_step": (0.0, 1e3, True),
+                  "max_iter": (1, 100_000, False),
+                  "max_iter_stabilized": (1, 100_000, False), "max_step": (0.0, 1e3, True),
                   "max_rotation": (0.0, 1e3, True), "max_dstretch": (0.0, 1e3, True),
                   "ls_max": (0, 100, False), "mu0": (0.0, 1e6, True),
                   "mu_first": (0.0, 1e6, True), "mu_reject": (0.0, 1e6, True),

@@ -494,10 +494,12 @@ class NetworkRVE:
         """The model's descent solve: energy minimisation for energy-based rotations,
         the stabilised Newton (:func:`~.equilibrium.solve_stabilized`) for the chord model
         (``start``: the evaluation at ``x`` with its stiffness, where already made)."""
-        f = (solve_stabilized if self.rotation == "chord" or self.solver == "stabilized"
-             else minimize_energy)
-        return f(self.mech, x, cap, self.newton, theta_ref=theta_ref,
-                 max_iter=self.newton.max_iter if max_iter is None else max_iter, start=start)
+        stabilized = self.rotation == "chord" or self.solver == "stabilized"
+        f = solve_stabilized if stabilized else minimize_energy
+        if max_iter is None:
+            max_iter = self.newton.max_iter_stabilized if stabilized else self.newton.max_iter
+        return f(self.mech, x, cap, self.newton, theta_ref=theta_ref, max_iter=max_iter,
+                 start=start)
 
     def _solve(self, F, H, theta, cap, state):
         """Equilibrium at (F, H) for all points, with fall-backs for the points that fail:

@@ -201,7 +201,8 @@ def run_task(task: dict, cfg: dict, network=None) -> dict:
                      angular=AngularSpring(K=float(m["K"]), theta_barrier=float(m["theta_barrier"])),
                      rotation=task["rotation"], cap=m["cap"], cap_offset=float(m["cap_offset"]),
                      averaging_length=float(m["averaging_length"]), max_substeps=1,
-                     newton=NewtonOptions(max_iter=int(m["newton_max_iter"])))
+                     newton=NewtonOptions(max_iter=int(m["newton_max_iter"]),
+                                          max_iter_stabilized=int(m["newton_max_iter"])))
     halv = m["max_halvings"]
     halv = int(halv.get(task["rotation"], 6)) if isinstance(halv, dict) else int(halv)
     t1 = time.perf_counter()
