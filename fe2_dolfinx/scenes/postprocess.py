@@ -19,9 +19,14 @@ Functions:
 * :func:`plot_bands`: ensembles of runs (:func:`~fe2_dolfinx.scenes.study.run_ensemble`):
   mean ± spread (and min-max) of grip force, central γ and φ, force ratios, as bands.
 * :func:`plot_cost_error`: a speed-error study's log-log figure of CPU time against error.
+* :func:`toe_strain`, :func:`extinction_crossover`, :func:`compare_runs`: the toe region's end,
+  the strain at which the probe's fibrils turn past 45° (or 135°), and two runs side by side
+  (forces at common strains, both measures, cost).
 
 Command line: ``python -m fe2_dolfinx.scenes.postprocess RUN_DIR [RUN_DIR ...]`` writes the
 figures of each run into its folder (and, for several, ``force_curves.png`` into the first).
+``python -m fe2_dolfinx.scenes.postprocess --compare RUN_A RUN_B [--out FILE.json]`` prints
+:func:`compare_runs` as a markdown table (B against A) and writes it as JSON.
 """
 from __future__ import annotations
 
@@ -35,7 +40,7 @@ import numpy as np
 __all__ = ["read_forces", "read_probe", "run_summary", "plot_force_birefringence",
            "plot_extinction", "plot_deformed_micromeshes", "plot_rve_closeups",
            "plot_force_curves", "snapshot_files", "postprocess_run", "plot_bands",
-           "plot_cost_error"]
+           "plot_cost_error", "toe_strain", "extinction_crossover", "compare_runs"]
 
 _POLY = [0, 1, 3, 2]                 # dolfinx Q1 vertex order -> polygon order
 
@@ -445,6 +450,119 @@ def plot_cost_error(table: list, strains, out, ref_name: str, ref_desc: str = ""
     return Path(out)
 
 
+def toe_strain(strain, force, window: float = 0.1) -> float:
+    """The end of the toe region of a force-strain curve: the strain-axis intercept of the
+    straight line fitted (least squares) to the force over the last ``window`` of strain
+    (``strain >= strain[-1] - window``), as for the linear region of a tendon's curve.
+
+    Args: ``strain``, ``force``: (n,) arrays, strain increasing (dimensionless, force in any
+    unit); ``window``: strain span of the fit (default 0.1). A curve that stiffens to its end
+    has no linear region: the intercept then depends on the last strain, so compare curves
+    over the same strain range. Raises ``ValueError`` with fewer than 2 points in the window
+    or a fitted slope that is not positive.
+    """
+    e, f = np.asarray(strain, float), np.asarray(force, float)
+    sel = e >= e[-1] - window - 1e-12
+    if sel.sum() < 2:
+        raise ValueError(f"toe_strain: expected at least 2 points in the last {window} of "
+                         f"strain, got {int(sel.sum())}")
+    k, c = np.polyfit(e[sel], f[sel], 1)
+    if not k > 0:
+        raise ValueError(f"toe_strain: expected a force that rises over the last {window} of "
+                         f"strain, got a slope of {k!r}")
+    return float(-c / k)
+
+
+def extinction_crossover(strain, cos_phi, sin_phi) -> float | None:
+    """The first strain at which the extinction angle's components cross, |cos φ| = |sin φ|
+    (φ at 45° or 135°: the probe's fibrils turned half way between the two axes),
+    interpolated linearly between the two steps that bracket it.
+
+    Args: (n,) arrays over the steps, strain increasing. Returns None where they do not cross
+    within the run.
+    """
+    e = np.asarray(strain, float)
+    d = np.abs(np.asarray(sin_phi, float)) - np.abs(np.asarray(cos_phi, float))
+    s0 = np.sign(d[0])
+    for i in range(1, len(d)):
+        if np.sign(d[i]) != s0:
+            t = d[i - 1] / (d[i - 1] - d[i])
+            return float(e[i - 1] + t * (e[i] - e[i - 1]))
+    return None
+
+
+def _interp_force(f, e):
+    """Grip force at strain e (linear in log force where both neighbours are positive)."""
+    strain, F = f["strain"], f["F"]
+    if e > strain[-1] + 1e-12:
+        return None
+    j = int(np.clip(np.searchsorted(strain, e), 1, len(strain) - 1))
+    e0, e1, F0, F1 = strain[j - 1], strain[j], F[j - 1], F[j]
+    t = (e - e0) / (e1 - e0)
+    if F0 > 0 and F1 > 0:
+        return float(np.exp((1 - t) * np.log(F0) + t * np.log(F1)))
+    return float((1 - t) * F0 + t * F1)
+
+
+def compare_runs(run_a, run_b, strains=(0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5),
+                 window: float = 0.1) -> dict:
+    """Two runs of one scene side by side (B against A): the grip force at ``strains``
+    (log-linear interpolation between steps; None past a run's last strain) and B / A, the toe
+    strain (:func:`toe_strain`, over the strain range both reached), the probe's extinction
+    crossover (:func:`extinction_crossover`) and its γ minimum, and the cost (wall s, ranks,
+    steps, cut-backs, micro iterations and failures)."""
+    out = {"runs": {}, "strains": list(strains)}
+    e_common = None
+    data = {}
+    for key, d in (("a", run_a), ("b", run_b)):
+        f, pr, summ = read_forces(d), read_probe(d), run_summary(d)
+        data[key] = (f, pr, summ)
+        e_common = f["strain"][-1] if e_common is None else min(e_common, f["strain"][-1])
+    for key, d in (("a", run_a), ("b", run_b)):
+        f, pr, summ = data[key]
+        keep = f["strain"] <= e_common + 1e-12
+        rec = {"run": str(d), "final_strain": float(f["strain"][-1]),
+               "force": [_interp_force(f, e) for e in strains],
+               "toe_strain": toe_strain(f["strain"][keep], f["F"][keep], window),
+               "crossover_strain": None, "gamma_min_strain": None}
+        if pr is not None and "cos_phi" in pr:
+            ep = _strain_of_probe(d, pr)
+            rec["crossover_strain"] = extinction_crossover(ep, pr["cos_phi"], pr["sin_phi"])
+            rec["gamma_min_strain"] = float(ep[int(np.argmin(pr["gamma"]))])
+        rec.update({k: summ[k] for k in ("wall_s", "ranks", "steps", "cutbacks",
+                                         "micro_iterations", "micro_failures")})
+        out["runs"][key] = rec
+    fa, fb = out["runs"]["a"]["force"], out["runs"]["b"]["force"]
+    out["force_ratio"] = [None if a is None or b is None or a == 0 else b / a
+                          for a, b in zip(fa, fb)]
+    out["common_strain"] = float(e_common)
+    return out
+
+
+def compare_table(cmp: dict, labels=("A", "B")) -> str:
+    """:func:`compare_runs` as a markdown table."""
+    def num(v, fmt="{:.4g}"):
+        return "—" if v is None else fmt.format(v)
+    ra, rb = cmp["runs"]["a"], cmp["runs"]["b"]
+    pct = " / ".join(f"{100 * e:g}" for e in cmp["strains"])
+    rows = [f"| | {labels[0]} | {labels[1]} | {labels[1]} / {labels[0]} |", "|---|---|---|---|",
+            f"| grip force at {pct} % | " + " / ".join(num(v) for v in ra["force"]) + " | "
+            + " / ".join(num(v) for v in rb["force"]) + " | "
+            + " / ".join(num(v, "{:.3f}") for v in cmp["force_ratio"]) + " |"]
+    for k, name in (("toe_strain", f"toe strain (linear fit over the last 10 % to "
+                                   f"{100 * cmp['common_strain']:g} %)"),
+                    ("crossover_strain", "extinction crossover (φ at 45° or 135°)"),
+                    ("gamma_min_strain", "γ minimum")):
+        a, b = ra[k], rb[k]
+        rows.append(f"| {name} | {num(a and 100 * a, '{:.1f}')} % | {num(b and 100 * b, '{:.1f}')} % | |")
+    for k in ("wall_s", "ranks", "steps", "cutbacks", "micro_iterations", "micro_failures"):
+        a, b = ra[k], rb[k]
+        ratio = (f"{b / a:.2f}" if isinstance(a, (int, float)) and isinstance(b, (int, float))
+                 and a and k in ("wall_s", "micro_iterations") else "")
+        rows.append(f"| {k.replace('_', ' ')} | {num(a, '{:.6g}')} | {num(b, '{:.6g}')} | {ratio} |")
+    return "\n".join(rows) + "\n"
+
+
 def postprocess_run(run_dir, all_snapshots=False) -> list:
     """All single-run figures of a run folder; returns the PNG paths written."""
     run_dir = Path(run_dir)
@@ -462,6 +580,28 @@ def main(argv=None) -> int:
     if not argv:
         print(__doc__)
         return 2
+    if argv[0] == "--compare":
+        rest = argv[1:]
+        out = None
+        if "--out" in rest:
+            i = rest.index("--out")
+            if i + 1 >= len(rest):
+                print("--out: expected a file path after it", file=sys.stderr)
+                return 2
+            out = rest[i + 1]
+            rest = rest[:i] + rest[i + 2:]
+        if len(rest) != 2:
+            print(f"--compare: expected two run folders, got {rest!r}", file=sys.stderr)
+            return 2
+        for d in rest:
+            if not (Path(d) / "run.json").is_file():
+                print(f"--compare: {d!r} is not a run folder (no run.json)", file=sys.stderr)
+                return 2
+        cmp = compare_runs(*rest)
+        print(compare_table(cmp, labels=tuple(Path(d).name for d in rest)), end="")
+        if out is not None:
+            Path(out).write_text(json.dumps(cmp, indent=1))
+        return 0
     for d in argv:
         for p in postprocess_run(d, all_snapshots=True):
             print(p)
