@@ -510,7 +510,8 @@ def compare_runs(run_a, run_b, strains=(0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 
     (log-linear interpolation between steps; None past a run's last strain) and B / A, the toe
     strain (:func:`toe_strain`, over the strain range both reached), the probe's extinction
     crossover (:func:`extinction_crossover`) and its γ minimum, and the cost (wall s, ranks,
-    steps, cut-backs, micro iterations and failures)."""
+    steps, cut-backs, micro iterations and failures, and the micro solves' busy seconds summed
+    over the ranks, ``micro_busy_s``)."""
     out = {"runs": {}, "strains": list(strains)}
     e_common = None
     data = {}
@@ -531,6 +532,11 @@ def compare_runs(run_a, run_b, strains=(0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 
             rec["gamma_min_strain"] = float(ep[int(np.argmin(pr["gamma"]))])
         rec.update({k: summ[k] for k in ("wall_s", "ranks", "steps", "cutbacks",
                                          "micro_iterations", "micro_failures")})
+        steps = json.loads((Path(d) / "run.json").read_text())["steps"]
+        # busy micro seconds summed over the ranks (the cost that does not depend on how many
+        # ranks shared it, nor on other jobs' load as much as the wall time does)
+        rec["micro_busy_s"] = float(sum(st.get("micro_seconds_mean", 0.0) for st in steps)
+                                    * (summ["ranks"] or 1))
         out["runs"][key] = rec
     fa, fb = out["runs"]["a"]["force"], out["runs"]["b"]["force"]
     out["force_ratio"] = [None if a is None or b is None or a == 0 else b / a
@@ -555,10 +561,11 @@ def compare_table(cmp: dict, labels=("A", "B")) -> str:
                     ("gamma_min_strain", "γ minimum")):
         a, b = ra[k], rb[k]
         rows.append(f"| {name} | {num(a and 100 * a, '{:.1f}')} % | {num(b and 100 * b, '{:.1f}')} % | |")
-    for k in ("wall_s", "ranks", "steps", "cutbacks", "micro_iterations", "micro_failures"):
+    for k in ("wall_s", "ranks", "steps", "cutbacks", "micro_iterations", "micro_failures",
+              "micro_busy_s"):
         a, b = ra[k], rb[k]
         ratio = (f"{b / a:.2f}" if isinstance(a, (int, float)) and isinstance(b, (int, float))
-                 and a and k in ("wall_s", "micro_iterations") else "")
+                 and a and k in ("wall_s", "micro_iterations", "micro_busy_s") else "")
         rows.append(f"| {k.replace('_', ' ')} | {num(a, '{:.6g}')} | {num(b, '{:.6g}')} | {ratio} |")
     return "\n".join(rows) + "\n"
 

@@ -41,7 +41,8 @@ def _run_folder(path, strain, force, phi, wall, its):
     path.mkdir()
     n = len(strain)
     steps = [dict(load=float(strain[i] / strain[-1]), snes_iterations=3, micro_iterations=its,
-                  micro_max_iterations=5, micro_failures=0, cutbacks=0, wall=wall / n)
+                  micro_max_iterations=5, micro_failures=0, cutbacks=0, wall=wall / n,
+                  micro_seconds_mean=0.5 * wall / n)
              for i in range(n)]
     (path / "run.json").write_text(json.dumps(
         {"status": "completed", "wall_s": wall, "mpi_size": 1, "steps": steps,
@@ -75,4 +76,5 @@ def test_compare_runs_reads_two_folders(tmp_path):
     assert cmp["runs"]["b"]["micro_iterations"] == 8 * 250
     table = compare_table(cmp, labels=("a", "b"))
     assert "| micro iterations | 1000 | 2000 | 2.00 |" in table
+    assert cmp["runs"]["b"]["micro_busy_s"] == pytest.approx(15.0)
     assert all(line.count("|") == 5 for line in table.strip().splitlines())
