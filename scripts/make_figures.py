@@ -228,11 +228,40 @@ def case2_models():
                C2 / "case2_3x5_size_rotation_force.png",
                [(C2 / "forces_3x5_500f_energy.csv", E2, "500 fibrils, energy", "k-o", {}),
                 (C2 / "forces_3x5_850f_energy.csv", E2, "850 fibrils, energy", "C0-s", {}),
-                (C2 / "forces_3x5_500f_chord.csv", E2, "500 fibrils, chord (eq. 16)", "C3--^",
-                 {}),
-                (C2 / "forces_3x5_500f_chord_merge1e-3.csv", E2,
-                 "500 fibrils, chord, short segments merged (1e-3)", "C1:v", {})]),
+                (C2 / "forces_3x5_500f_chord_maxiter300.csv", E2, "500 fibrils, chord (eq. 16)",
+                 "C3--^", {})]),
     ]
+
+
+def case2_chord_energy():
+    """The two rotation models on 3 × 5 to 50 %: grip force (log) and the central element's
+    extinction angle components."""
+    runs = [("energy", C2 / "forces_3x5_500f_energy.csv", C2 / "probe_3x5_500f_energy.csv",
+             "k", "-"),
+            ("chord (eq. 16)", C2 / "forces_3x5_500f_chord_maxiter300.csv",
+             C2 / "probe_3x5_500f_chord_maxiter300.csv", "C3", "--")]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for label, fpath, ppath, c, ls in runs:
+        e, F = forces(fpath, E2)
+        a1.plot(e[1:], F[1:], ls, color=c, marker="o", ms=3, label=label)
+        pr = read_csv(ppath)
+        ep = 100 * E2 * pr["load"]
+        a2.plot(ep, pr["cos_phi"], ls, color=c, marker="o", ms=3, label=f"cos φ, {label}")
+        a2.plot(ep, pr["sin_phi"], ls, color=c, marker="s", ms=3, mfc="white",
+                label=f"sin φ, {label}")
+    a1.set_yscale("log")
+    a1.set_xlabel("grip strain (%)")
+    a1.set_ylabel("grip force (α units)")
+    a1.grid(alpha=0.3, which="both")
+    a1.legend(fontsize=8)
+    a1.set_title("scene 2, 3 × 5, 500 fibrils, K = 0.005: grip force", fontsize=10)
+    a2.axhline(0, color="0.5", lw=0.5)
+    a2.set_ylim(-1.08, 1.08)
+    a2.set_xlabel("grip strain (%)")
+    a2.set_ylabel("extinction angle components (central element)")
+    a2.legend(fontsize=7)
+    a2.set_title("extinction angle", fontsize=10)
+    return [save(fig, C2 / "case2_3x5_chord_energy.png")]
 
 
 # ---------------------------------------------------------------- speed against error
@@ -346,7 +375,7 @@ def referenced_figures() -> set:
 
 
 MADE = [case1_figures, case2_probe_figures, case2_drawings, case2_mesh_check, case2_models,
-        speed_error_figures, case3_figures]
+        case2_chord_energy, speed_error_figures, case3_figures]
 
 
 def main(argv=None) -> int:
@@ -401,6 +430,7 @@ EXPECTED = [
     "case2/case2_mesh_6x10_vs_9x15.png",
     "case2/case2_9x15_network_vs_affine_force.png",
     "case2/case2_3x5_size_rotation_force.png",
+    "case2/case2_3x5_chord_energy.png",
     "speed_error/speed_error_60f_20pct_cost_error.png",
     "case3/case3_11x11_three_samples_force.png",
     "case3/case3_normal_mesh_force.png",

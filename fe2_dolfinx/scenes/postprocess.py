@@ -492,22 +492,24 @@ def extinction_crossover(strain, cos_phi, sin_phi) -> float | None:
 
 
 def _interp_force(f, e):
-    """Grip force at strain e (linear in log force where both neighbours are positive)."""
+    """Grip force at strain e: linear in (log strain, log force) between the two steps that
+    bracket it (``docs/results.md``'s convention), linear where a neighbour is at zero."""
     strain, F = f["strain"], f["F"]
     if e > strain[-1] + 1e-12:
         return None
     j = int(np.clip(np.searchsorted(strain, e), 1, len(strain) - 1))
     e0, e1, F0, F1 = strain[j - 1], strain[j], F[j - 1], F[j]
-    t = (e - e0) / (e1 - e0)
-    if F0 > 0 and F1 > 0:
+    if min(e0, e1, F0, F1) > 0:
+        t = (np.log(e) - np.log(e0)) / (np.log(e1) - np.log(e0))
         return float(np.exp((1 - t) * np.log(F0) + t * np.log(F1)))
+    t = (e - e0) / (e1 - e0)
     return float((1 - t) * F0 + t * F1)
 
 
 def compare_runs(run_a, run_b, strains=(0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5),
                  window: float = 0.1) -> dict:
     """Two runs of one scene side by side (B against A): the grip force at ``strains``
-    (log-linear interpolation between steps; None past a run's last strain) and B / A, the toe
+    (log-log interpolation between steps; None past a run's last strain) and B / A, the toe
     strain (:func:`toe_strain`, over the strain range both reached), the probe's extinction
     crossover (:func:`extinction_crossover`) and its γ minimum, and the cost (wall s, ranks,
     steps, cut-backs, micro iterations and failures, and the micro solves' busy seconds summed
