@@ -25,7 +25,8 @@ Functions:
 
 Command line: ``python -m fe2_dolfinx.scenes.postprocess RUN_DIR [RUN_DIR ...]`` writes the
 figures of each run into its folder (and, for several, ``force_curves.png`` into the first).
-``python -m fe2_dolfinx.scenes.postprocess --compare RUN_A RUN_B [--out FILE.json]`` prints
+``python -m fe2_dolfinx.scenes.postprocess --compare RUN_A RUN_B [--strains 0.1,0.2,0.3]
+[--out FILE.json]`` prints
 :func:`compare_runs` as a markdown table (B against A) and writes it as JSON.
 """
 from __future__ import annotations
@@ -551,10 +552,14 @@ def compare_table(cmp: dict, labels=("A", "B")) -> str:
     """:func:`compare_runs` as a markdown table."""
     def num(v, fmt="{:.4g}"):
         return "—" if v is None else fmt.format(v)
+
+    def pct(v):
+        return "—" if v is None else f"{100 * v:.1f} %"
+
     ra, rb = cmp["runs"]["a"], cmp["runs"]["b"]
-    pct = " / ".join(f"{100 * e:g}" for e in cmp["strains"])
+    at = " / ".join(f"{100 * e:g}" for e in cmp["strains"])
     rows = [f"| | {labels[0]} | {labels[1]} | {labels[1]} / {labels[0]} |", "|---|---|---|---|",
-            f"| grip force at {pct} % | " + " / ".join(num(v) for v in ra["force"]) + " | "
+            f"| grip force at {at} % | " + " / ".join(num(v) for v in ra["force"]) + " | "
             + " / ".join(num(v) for v in rb["force"]) + " | "
             + " / ".join(num(v, "{:.3f}") for v in cmp["force_ratio"]) + " |"]
     for k, name in (("toe_strain", f"toe strain (linear fit over the last 10 % to "
@@ -562,7 +567,7 @@ def compare_table(cmp: dict, labels=("A", "B")) -> str:
                     ("crossover_strain", "extinction crossover (φ at 45° or 135°)"),
                     ("gamma_min_strain", "γ minimum")):
         a, b = ra[k], rb[k]
-        rows.append(f"| {name} | {num(a and 100 * a, '{:.1f}')} % | {num(b and 100 * b, '{:.1f}')} % | |")
+        rows.append(f"| {name} | {pct(a)} | {pct(b)} | |")
     for k in ("wall_s", "ranks", "steps", "cutbacks", "micro_iterations", "micro_failures",
               "micro_busy_s"):
         a, b = ra[k], rb[k]
@@ -591,14 +596,24 @@ def main(argv=None) -> int:
         return 2
     if argv[0] == "--compare":
         rest = argv[1:]
-        out = None
-        if "--out" in rest:
-            i = rest.index("--out")
-            if i + 1 >= len(rest):
-                print("--out: expected a file path after it", file=sys.stderr)
+        opt = {}
+        for name in ("--out", "--strains"):
+            if name in rest:
+                i = rest.index(name)
+                if i + 1 >= len(rest):
+                    print(f"{name}: expected a value after it", file=sys.stderr)
+                    return 2
+                opt[name] = rest[i + 1]
+                rest = rest[:i] + rest[i + 2:]
+        out = opt.get("--out")
+        strains = {}
+        if "--strains" in opt:
+            try:
+                strains["strains"] = tuple(float(v) for v in opt["--strains"].split(","))
+            except ValueError:
+                print(f"--strains: expected comma-separated strains (e.g. 0.1,0.2,0.3), got "
+                      f"{opt['--strains']!r}", file=sys.stderr)
                 return 2
-            out = rest[i + 1]
-            rest = rest[:i] + rest[i + 2:]
         if len(rest) != 2:
             print(f"--compare: expected two run folders, got {rest!r}", file=sys.stderr)
             return 2
@@ -606,7 +621,7 @@ def main(argv=None) -> int:
             if not (Path(d) / "run.json").is_file():
                 print(f"--compare: {d!r} is not a run folder (no run.json)", file=sys.stderr)
                 return 2
-        cmp = compare_runs(*rest)
+        cmp = compare_runs(*rest, **strains)
         print(compare_table(cmp, labels=tuple(Path(d).name for d in rest)), end="")
         if out is not None:
             Path(out).write_text(json.dumps(cmp, indent=1))

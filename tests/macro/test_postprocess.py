@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fe2_dolfinx.scenes.postprocess import (compare_runs, compare_table, extinction_crossover,
-                                            toe_strain)
+                                            main, toe_strain)
 
 
 def test_toe_strain_is_the_intercept_of_the_linear_region():
@@ -78,3 +78,21 @@ def test_compare_runs_reads_two_folders(tmp_path):
     assert "| micro iterations | 1000 | 2000 | 2.00 |" in table
     assert cmp["runs"]["b"]["micro_busy_s"] == pytest.approx(15.0)
     assert all(line.count("|") == 5 for line in table.strip().splitlines())
+
+
+def test_compare_command_line(tmp_path, capsys):
+    e = np.linspace(0.05, 0.5, 10)
+    phi = np.full_like(e, np.deg2rad(80.0))          # no crossover: the table says so
+    _run_folder(tmp_path / "a", e, np.exp(10 * e), phi, 10.0, 100)
+    _run_folder(tmp_path / "b", e, 3 * np.exp(10 * e), phi, 10.0, 100)
+    out = tmp_path / "cmp.json"
+    assert main(["--compare", str(tmp_path / "a"), str(tmp_path / "b"), "--strains", "0.1,0.2",
+                 "--out", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert rec["strains"] == [0.1, 0.2] and rec["force_ratio"] == pytest.approx([3.0, 3.0])
+    assert "| extinction crossover (φ at 45° or 135°) | — | — | |" in capsys.readouterr().out
+    # bad input: named, nothing written
+    assert main(["--compare", str(tmp_path / "a"), str(tmp_path / "b"), "--strains", "x"]) == 2
+    assert "--strains: expected comma-separated strains" in capsys.readouterr().err
+    assert main(["--compare", str(tmp_path / "a"), str(tmp_path / "nope")]) == 2
+    assert "is not a run folder" in capsys.readouterr().err
