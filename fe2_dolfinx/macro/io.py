@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import functools
 import json
 import logging
 import os
@@ -37,7 +38,16 @@ __all__ = ["RunWriter", "provenance", "q_ratio", "stability_verdict"]
 
 
 def provenance() -> dict:
-    """Versions of the stack and the git commit of the package checkout (if any)."""
+    """Versions of the stack and the git commit of the package checkout (if any).
+
+    Read once per process (a copy is returned): the code a process runs is the code it
+    imported, so a demo that runs several scenes one after another records the same commit for
+    each, even when the checkout moves on meanwhile."""
+    return dict(_provenance_once())
+
+
+@functools.lru_cache(maxsize=1)
+def _provenance_once() -> dict:
     import dolfinx
     import ffcx
     import petsc4py

@@ -82,3 +82,18 @@ def test_unstable_points_are_counted_per_step(tmp_out):
     comm.barrier()
     rows = list(csv.DictReader(open(tmp_out / "forces.csv")))
     assert [int(r["micro_unstable"]) for r in rows] == [r.micro_unstable for r in recs]
+
+
+def test_provenance_is_read_once_per_process(monkeypatch):
+    """A demo that runs several scenes records one commit for all of them, the one its code
+    came from, even when the checkout moves on meanwhile (git is not asked again)."""
+    import subprocess
+
+    from fe2_dolfinx.macro import io as fio
+    first = fio.provenance()
+    calls = []
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: calls.append(a))
+    again = fio.provenance()
+    assert again == first and calls == []
+    again["git_commit"] = "changed"                  # a copy: the cached record stays
+    assert fio.provenance() == first
