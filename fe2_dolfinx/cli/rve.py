@@ -206,11 +206,11 @@ def _model(c, net):
         # the load path does its own continuation (halving from the last converged sub-step);
         # the RVE's internal substep retries would repeat that work for every failed solve
         extra["max_substeps"] = 1
+    caps = ({} if c["max_iter"] is None          # --max-iter: every solver's cap
+            else {"max_iter": c["max_iter"], "max_iter_stabilized": c["max_iter"]})
     model = NetworkRVE(net, law=law, angular=AngularSpring(K=c["K"]), rotation=c["rotation"],
                        cap=cap, averaging_length=c["averaging_length"],
-                       newton=NewtonOptions(rtol=c["rtol"], **(
-                           {} if c["max_iter"] is None else
-                           dict(max_iter=c["max_iter"], max_iter_stabilized=c["max_iter"]))),
+                       newton=NewtonOptions(rtol=c["rtol"], **caps),
                        backend=c["backend"], **extra)
     c["backend"] = model.backend            # the one that runs (recorded in provenance)
     return model

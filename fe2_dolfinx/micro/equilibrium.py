@@ -679,9 +679,10 @@ class NewtonOptions:
             converge with the inward limit in 59-318 iterations, stable (their replays).
             Limiting the way out as well made 12 other points of that scene bounce across the
             kink where their equilibrium lies just outside it (iteration cap; 28-49 iterations
-            with the inward limit alone). On the scene-2 drive with F moved by 1e-3 / 1e-2 / 3e-2 from the
-            converged state (64 points) the energy descent took 134 / 374 / 1099 iterations
-            against 134 / 373 / 1114 without the rule, P within 2e-13 / 2e-10 / 1.2e-9.
+            with the inward limit alone). On the scene-2 drive with F moved by 1e-3 / 1e-2 /
+            3e-2 from the converged state (64 points) the energy descent took 134 / 374 / 1099
+            iterations against 134 / 373 / 1114 without the rule, P within 2e-13 / 2e-10 /
+            1.2e-9.
     """
 
     rtol: float = 1e-9

@@ -8,7 +8,8 @@ when the run had a :class:`~fe2_dolfinx.macro.snapshots.MicroSnapshots` hook,
 Functions:
 
 * :func:`run_summary`: wall time, ranks, steps, macro/micro iterations, cut-backs, micro
-  failures, ‖Q‖·L/‖P‖ (max over steps), final grip force.
+  failures, micro busy seconds summed over the ranks, ‖Q‖·L/‖P‖ (max over steps), final grip
+  force.
 * :func:`plot_force_birefringence`: grip force vs strain with γ, γ_xx, γ_yy of the probe
   (central) element (paper Fig. 6a).
 * :func:`plot_extinction`: cos φ, sin φ of the probe element vs strain (Fig. 6b).
@@ -112,6 +113,10 @@ def run_summary(run_dir) -> dict:
         "q_ratio_last": float(qr[-1]) if qr else None,
         "final_strain": float(f["strain"][-1]), "final_force": float(f["F"][-1]),
         "step_wall_s": [float(s["wall"]) for s in steps],
+        # seconds inside the micro models, summed over the ranks: a cost that does not depend
+        # on how many ranks shared the work
+        "micro_busy_s": float(sum(s.get("micro_seconds_mean", 0.0) for s in steps)
+                              * (rec.get("mpi_size") or 1)),
         "models": [m.get("repr", "")[:200] for m in models],
     }
 
@@ -534,12 +539,7 @@ def compare_runs(run_a, run_b, strains=(0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 
             rec["crossover_strain"] = extinction_crossover(ep, pr["cos_phi"], pr["sin_phi"])
             rec["gamma_min_strain"] = float(ep[int(np.argmin(pr["gamma"]))])
         rec.update({k: summ[k] for k in ("wall_s", "ranks", "steps", "cutbacks",
-                                         "micro_iterations", "micro_failures")})
-        steps = json.loads((Path(d) / "run.json").read_text())["steps"]
-        # busy micro seconds summed over the ranks (the cost that does not depend on how many
-        # ranks shared it, nor on other jobs' load as much as the wall time does)
-        rec["micro_busy_s"] = float(sum(st.get("micro_seconds_mean", 0.0) for st in steps)
-                                    * (summ["ranks"] or 1))
+                                         "micro_iterations", "micro_failures", "micro_busy_s")})
         out["runs"][key] = rec
     fa, fb = out["runs"]["a"]["force"], out["runs"]["b"]["force"]
     out["force_ratio"] = [None if a is None or b is None or a == 0 else b / a
