@@ -493,16 +493,19 @@ def run_speed_error(study: Study, outdir=None, only=None) -> dict:
     grip = _grip(base)[0]
     variants = [v for v in study.variants if only is None or v.name in only
                 or v.name == study.reference]
-    # every variant's scene (validated before any run) and its central cell's box
+    # every variant's scene (validated before any run) and its central cell's box; the
+    # reference probes the boxes of all the study's variants, not only the selected ones, so
+    # that a later call with another --only reuses the completed whole-network runs
     vraw, boxes = {}, {}
-    for v in variants:
+    for v in study.variants:
         raw = _overridden(study.scene_path, study.set + v.set)
         raw = _with_stops(raw, loads)
         sc = parse_scene(copy.deepcopy(raw), study.scene_path, create_models=False)
         if _strain_loads(sc, study.strains)[0] != loads:
             raise InputError(f"study: variant {v.name!r} changes the grip or the target; "
                              f"expected the base's loads {loads}")
-        vraw[v.name] = raw
+        if v in variants:
+            vraw[v.name] = raw
         div = sc.tables["mesh"]["divisions"]
         boxes[_cell_probe_name(div)] = central_cell_box(sc).tolist()
     record = {"study": study.name, "scene": str(study.scene_path), "set": study.set,

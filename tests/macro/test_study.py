@@ -208,3 +208,29 @@ def test_wildcard_overrides_fit_every_region():
     assert [r["params"]["K"] for r in mixed["regions"]] == [0.5, 0.5]
     normal = _overridden(_scene_file("case3_normal", None), ["regions[*].params.K=0.5"])
     assert [r["params"]["K"] for r in normal["regions"]] == [0.5]
+
+
+def test_reference_spec_does_not_depend_on_only(tmp_path, monkeypatch):
+    """The whole-network reference probes every variant's central cell whatever ``--only``
+    selects: a later call with another selection reuses the completed reference (its spec is
+    the reuse key) instead of running it again."""
+    import fe2_dolfinx.scenes.study as S
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def fake_run_one(spec, folder, ranks=1, timeout=None):
+        seen.append((spec, folder))
+        raise Stop      # the reference is the first run: stop there
+
+    monkeypatch.setattr(S, "run_one", fake_run_one)
+    study = load_study("case2_speed_error")
+    for only in (["base"], ["mesh 9x15"], None):
+        with pytest.raises(Stop):
+            S.run_speed_error(study, tmp_path / "s", only=only)
+    (a, fa), (b, fb), (c, fc) = seen
+    assert a["kind"] == "dns" and fa == fb == fc
+    assert a == b == c
+    assert {"mesh_3x5", "mesh_6x10", "mesh_9x15"} <= set(a["probes"])
