@@ -740,29 +740,38 @@ def _factorize(A, diag_pivot_thresh: float = DIAG_PIVOT_THRESH, order: str = "MM
                      options=dict(SymmetricMode=True))
 
 
-#: a pivot counts as positive only above this fraction of its matrix's largest diagonal entry:
-#: a zero-energy (floppy) mode gives a pivot of round-off size and either sign, which must not
-#: decide a stability verdict (nor depend on the batch, where the compiled backend's loops
-#: round differently for few and many points); the physical pivots of a soft network are
-#: 1e-8 of the largest and more (500 fibrils, K = 0.005: 8 against 3e8)
-PIVOT_TOL = 1e-13
+#: a pivot D_i counts as positive only above this fraction of its own row's diagonal entry
+#: |A_ii| (in the factorisation's order). A zero-energy (floppy) mode gives a pivot of round-off
+#: size and either sign, which must not decide a stability verdict (nor depend on the batch,
+#: where the compiled backend's loops round differently for few and many points): measured up
+#: to 7e-13 |A_ii| on a 40-fibril network with K = 0 (tests/robustness/test_batch_independence.py),
+#: and 5.7e-14 to 2.9e-12 at the gel slab's zero-stiffness modes (hard-case suite). The physical
+#: soft pivots are 2.3e-10 |A_ii| and more (scene 1, 1130 fibrils, chord model; scene 2 at the
+#: clamp: 1.2e-9). The row's own diagonal, not the matrix's largest: one fibril stretched far up
+#: the exponential law (1.2e13 against soft modes of 0.02, a condition number of 6e14, at the top
+#: free edge next to scene 2's clamp) made a threshold of 1e-13 of the largest diagonal count
+#: the soft positive pivots as zero, and the chord model's stabilised Newton then shifted every
+#: step of a stable point (2400 iterations, failed; with this test: 25 iterations, stable;
+#: docs/theory.md §6)
+PIVOT_TOL = 1e-11
 
 
-def _negative_pivots(lu, n_blocks: int, nf: int, scale=None) -> np.ndarray:
+def _negative_pivots(lu, n_blocks: int, nf: int, diag=None) -> np.ndarray:
     """Non-positive pivots of each diagonal block of a factorised symmetric block-diagonal
     matrix: its negative (and zero) eigenvalues by Sylvester's law of inertia (with symmetric
     pivoting, P A Pᵀ = L D Lᵀ with D = diag(U)); −1 for a block in which an off-diagonal pivot
-    was taken (inertia unknown). A pivot is positive above ``PIVOT_TOL · scale``.
+    was taken (inertia unknown). A pivot is positive above ``PIVOT_TOL · |A_ii|`` of its own
+    row.
 
     Args:
         lu: SuperLU object of the block-diagonal matrix (n_blocks blocks of size nf).
-        scale: (n_blocks,) each block's largest |diagonal entry| (default 0: the sign alone).
+        diag: (n_blocks · nf,) the factorised matrix's diagonal (default: the sign alone).
     """
     pc = lu.perm_c
     orig = np.empty_like(pc)
     orig[pc] = np.arange(len(pc))
     blk = orig // nf
-    tol = 0.0 if scale is None else PIVOT_TOL * np.asarray(scale)[blk]
+    tol = 0.0 if diag is None else PIVOT_TOL * np.abs(np.asarray(diag))[orig]
     neg = np.bincount(blk, weights=lu.U.diagonal() <= tol, minlength=n_blocks).astype(int)
     unknown = np.unique(np.flatnonzero(lu.perm_r != pc) // nf)
     neg[unknown] = -1
@@ -802,7 +811,7 @@ class BlockLU:
         # (seen at every Gauss point of Case 2 while the smallest eigenvalue was +0.94).
         thresh = DIAG_PIVOT_THRESH if topo.rotation == "chord" else 0.0
         self.lu = _factorize(At, diag_pivot_thresh=thresh, order="NATURAL")
-        self.scale = np.max(np.abs(vals[:, topo.diag_ii]), axis=1, initial=0.0)
+        self.diag = At.diagonal()
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve K_ii x = rhs for every point: rhs (n, nf) or (n, nf, m), same shape out."""
@@ -816,7 +825,7 @@ class BlockLU:
     def negative_pivots(self) -> np.ndarray:
         """(n,) non-positive pivots of each block (symmetric blocks: negative and zero
         eigenvalues), −1 where unknown."""
-        return _negative_pivots(self.lu, self.n, self.nf, self.scale)
+        return _negative_pivots(self.lu, self.n, self.nf, self.diag)
 
 
 class SuperLUBatch:

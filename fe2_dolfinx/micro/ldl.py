@@ -457,7 +457,7 @@ class BatchedLDL:
             T = np.ascontiguousarray(vals[rows, offset:offset + nnz].T)
             if np.any(shift):
                 T[sym.pos_diag] += shift[None, :]
-            self.scale = np.max(np.abs(T[sym.pos_diag]), axis=0, initial=0.0)
+            self.pivot_scale = np.abs(T[sym.pos_diag])     # (n, npts): |A_ii|, factor order
             if self.symmetric and npts >= FEW_LANES:
                 _numeric_fused(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_diag, sym.Lp,
                                sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot,
@@ -467,7 +467,7 @@ class BatchedLDL:
                          sym.Lp, sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot,
                          self.symmetric, self.Lx, self.Ux, self.D, self.Dinv, self.singular)
         else:
-            self.scale = np.zeros(npts)
+            self.pivot_scale = np.zeros((sym.n, npts))
 
     def solve(self, rhs: np.ndarray, lanes=None) -> np.ndarray:
         """Solve A x = rhs for the points ``lanes`` (default all): rhs (k, n) or (k, n, m)."""
@@ -490,13 +490,13 @@ class BatchedLDL:
 
     def negative_pivots(self) -> np.ndarray:
         """(npts,) non-positive entries of D (−1 for a singular point or non-finite values); a
-        pivot is positive above ``equilibrium.PIVOT_TOL`` times the point's largest |diagonal
-        entry| (a floppy mode's pivot is round-off of either sign). For a symmetric matrix: its
+        pivot D_i is positive above ``equilibrium.PIVOT_TOL`` times its own row's |A_ii| (a
+        floppy mode's pivot is round-off of either sign, see PIVOT_TOL). For a symmetric matrix: its
         negative and zero eigenvalues (Sylvester). For the LDU of a non-symmetric one: zero when
         every leading principal minor (in the fill-reducing order) is positive; for the chord
         model's nearly symmetric Jacobian this is the stability test used
         (``docs/theory.md`` §6)."""
         from .equilibrium import PIVOT_TOL
-        neg = np.sum(self.D <= PIVOT_TOL * self.scale[None, :], axis=0).astype(int)
+        neg = np.sum(self.D <= PIVOT_TOL * self.pivot_scale, axis=0).astype(int)
         neg[self.singular | ~np.all(np.isfinite(self.D), axis=0)] = -1
         return neg

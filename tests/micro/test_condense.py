@@ -333,3 +333,39 @@ def test_capped_factor_cache_gives_the_same_tangent(monkeypatch):
     assert fresh[3].all() and reused[3].all()
     for a, b in zip(fresh[:2], reused[:2]):
         assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+
+
+def _graded_spd(n=40, seed=2):
+    """A symmetric positive definite tridiagonal matrix whose diagonal spans 1e13 (one fibril
+    far up the exponential law) down to 0.02 (a soft angular mode), as at scene 2's clamp:
+    smallest eigenvalue about 0.01, condition number about 1e15."""
+    rng = np.random.default_rng(seed)
+    d = 10.0 ** rng.uniform(-1.7, 13.0, n)
+    d[[0, n // 2]] = [1e13, 0.02]
+    off = 0.3 * np.sqrt(d[:-1] * d[1:]) * rng.uniform(-1, 1, n - 1)   # diagonally dominant
+    A = sp.diags([off, d, off], [-1, 0, 1], format="csr")
+    return A
+
+
+def test_soft_positive_pivots_beside_a_stiff_row_count_as_positive():
+    """Each pivot is judged against its own row's diagonal: a soft mode of 0.02 beside a
+    diagonal entry of 1e13 is positive (a threshold of 1e-13 of the matrix's largest diagonal
+    counted it as zero, and the chord model's stabilised Newton shifted every step of such a
+    point: 2400 iterations, failed). Both backends' factorisations; a negative shift of the
+    soft row makes it indefinite, which both report."""
+    from fe2_dolfinx.micro.ldl import BatchedLDL, Symbolic
+    A = _graded_spd()
+    n = A.shape[0]
+    assert np.linalg.eigvalsh(A.toarray()).min() > 0
+    assert 0.02 / 1e13 < 1e-13            # below the old threshold, 1e-13 of the largest entry
+    sym = Symbolic(np.arange(n), A.indptr, A.indices, np.arange(A.nnz))
+    B = A.tolil()
+    B[n // 2, n // 2] = -0.02
+    B = B.tocsr()
+    assert np.sum(np.linalg.eigvalsh(B.toarray()) < 0) == 1
+    for M, neg in ((A, 0), (B, 1)):
+        lu = _factorize(M.tocsc(), diag_pivot_thresh=0.0, order="NATURAL")
+        assert _negative_pivots(lu, 1, n, diag=M.diagonal())[0] == neg
+        for lanes in (1, 16):       # the compiled kernel's few-lane and vectorised loops
+            lu = BatchedLDL(sym, np.tile(M.data, (lanes, 1)), 0, True)
+            assert np.all(lu.negative_pivots() == neg)

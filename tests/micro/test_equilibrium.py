@@ -330,3 +330,21 @@ def test_energy_descent_limits_only_the_way_into_the_barrier():
     _, _, resp = run_replay(Path(__file__).parent / "data" / "scene2_energy_kink_outside.npz")
     assert bool(resp.converged[0]) and bool(resp.stable[0])
     assert int(resp.iterations[0]) < 100
+
+
+_STIFF_REPLAY = Path(__file__).parent / "data" / "scene2_chord_clamp_stiff_fibril.npz"
+
+
+def test_chord_model_converges_beside_a_fibril_far_up_the_law():
+    """A point of scene 2 at the paper's resolution with the chord model (500 fibrils, at the
+    top free edge next to the clamp, X = (0.60, 4.93) mm, 14.9 % strain; its replay file,
+    written by the run). One fibril there is stretched far up the exponential law (diagonal
+    entry 1.2e13 beside soft modes of 0.02). With a pivot threshold relative to the largest
+    diagonal entry, the soft positive pivots counted as zero, every step was shifted, and the
+    point failed at the iteration cap (2400 iterations over the fall-backs; with 1000 per solve
+    it ended at a state reported unstable). Judged against each row's own diagonal, it
+    converges in a few tens of iterations, stable."""
+    from fe2_dolfinx.micro.replay import run_replay
+    _, _, resp = run_replay(_STIFF_REPLAY)
+    assert bool(resp.converged[0]) and bool(resp.stable[0])
+    assert int(resp.iterations[0]) < 100
