@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 
 from fe2_dolfinx.micro.dns import SampleGrip, WholeNetwork, build_sample  # noqa: E402
 from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw  # noqa: E402
-from fe2_dolfinx.provenance import git_commit, machine_info  # noqa: E402
+from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info  # noqa: E402
 
 
 def _t(fn):
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
               f"{c['model']:7.2f} {c['order'] + c['symbolic']:9.2f} {c['assembly']:8.3f} "
               f"{c['factorisation']:7.3f} {c['solve']:6.3f}", flush=True)
     rec = {"benchmark": "bench_dns", "date": datetime.date.today().isoformat(),
-           "machine": machine_info(), "git_commit": git_commit(), "rows": rows}
+           "machine": machine_info(), "git_commit": git_commit(), "git_dirty": git_dirty(), "rows": rows}
     if not args.no_write:
         out = ROOT / "benchmarks" / "results" / f"bench_dns-{rec['date']}.json"
         out.write_text(json.dumps(rec, indent=1))

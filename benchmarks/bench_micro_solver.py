@@ -66,7 +66,7 @@ def _run(scene: str, solver: str, out: Path) -> tuple[float, list[dict]]:
 
 
 def main(argv=None) -> dict:
-    from fe2_dolfinx.provenance import git_commit, machine_info
+    from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenes", nargs="+", default=["case3", "case2"], choices=list(SCENES))
     p.add_argument("--repeats", type=int, default=1)
@@ -99,7 +99,7 @@ def main(argv=None) -> dict:
                   f"{row['micro_its_ratio']:.2f}, force (minimize - newton)/newton " +
                   ", ".join(f"{k} {v:+.1e}" for k, v in row["force_rel_diff"].items()))
     rec = dict(benchmark="bench_micro_solver", date=datetime.datetime.now().isoformat(),
-               command=" ".join(sys.argv), machine=machine_info(), commit=git_commit(),
+               command=" ".join(sys.argv), machine=machine_info(), commit=git_commit(), git_dirty=git_dirty(),
                results=results, summary=summary)
     path = Path(a.out) if a.out else (ROOT / "benchmarks" / "results" /
                                       f"bench_micro_solver-{datetime.date.today()}.json")

@@ -153,11 +153,11 @@ def main(argv=None) -> int:
             Path(args.result).write_text(json.dumps(d))
         return 0
 
-    from fe2_dolfinx.provenance import git_commit, machine_info
+    from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info
     parts = set(args.parts.split(","))
     R = args.ranks
     result = {"benchmark": "bench_reuse", "date": datetime.date.today().isoformat(),
-              "machine": machine_info(), "git_commit": git_commit(),
+              "machine": machine_info(), "git_commit": git_commit(), "git_dirty": git_dirty(),
               "loadavg_before": os.getloadavg(), "args": vars(args), "runs": {}, "figures": {}}
     runs, fig = result["runs"], result["figures"]
     base = {"reuse": False, "balance": "cost"}

@@ -58,7 +58,7 @@ from fe2_dolfinx.micro.generate import GENERATOR_VERSION, generate_network  # no
 from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw  # noqa: E402
 from fe2_dolfinx.micro.protocol import Kinematics, Want  # noqa: E402
 from fe2_dolfinx.micro.rve import NetworkRVE  # noqa: E402
-from fe2_dolfinx.provenance import git_commit, machine_info  # noqa: E402
+from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info  # noqa: E402
 
 TARGETS = {"speedup_500": 8.0, "ms_per_iteration_500": 2.0, "state_bytes_per_point": 100_000}
 BACKENDS = ("numpy", "numba")
@@ -212,7 +212,7 @@ def main(argv=None) -> int:
                                              r["numba"]["state_bytes_per_point"] < TARGETS["state_bytes_per_point"]]}
     record = {"benchmark": "bench_rve", "date": datetime.datetime.now(datetime.timezone.utc).isoformat(),
               "command": " ".join([Path(sys.argv[0]).name] + list(sys.argv[1:] if argv is None else argv)),
-              "git_commit": git_commit(), "machine": {**machine_info(), "generator": GENERATOR_VERSION},
+              "git_commit": git_commit(), "git_dirty": git_dirty(), "machine": {**machine_info(), "generator": GENERATOR_VERSION},
               "backend": backend_report(),
               "model": {"law": "exponential alpha=40 beta=6", "cap": "macro + 0.05",
                         "rotation": args.rotation, "K": args.K, "averaging_length": 0.1,

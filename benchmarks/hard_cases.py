@@ -64,7 +64,7 @@ ROOT = Path(__file__).resolve().parents[1]
 from fe2_dolfinx.micro.loadpath import LoadPathOptions, run_load_path  # noqa: E402
 from fe2_dolfinx.micro.registry import create_model  # noqa: E402
 from fe2_dolfinx.micro.replay import save_replay  # noqa: E402
-from fe2_dolfinx.provenance import git_commit, machine_info  # noqa: E402
+from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info  # noqa: E402
 
 LAW = dict(alpha=40.0, beta=6.0, K=0.005, cap="macro", cap_offset=0.05, theta_barrier=0.01)
 ROTATIONS = ("energy", "chord")
@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     t0, rows = time.perf_counter(), []
     order = {c["name"]: i for i, c in enumerate(cases)}
     command = " ".join([Path(sys.argv[0]).name] + list(sys.argv[1:] if argv is None else argv))
-    head = {"benchmark": "hard_cases", "command": command, "git_commit": git_commit(),
+    head = {"benchmark": "hard_cases", "command": command, "git_commit": git_commit(), "git_dirty": git_dirty(),
             "machine": machine_info(), "law": LAW, "selected": len(cases)}
 
     def summary():

@@ -11,7 +11,7 @@ import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["cpu_name", "machine_info", "git_commit", "utc_now"]
+__all__ = ["cpu_name", "machine_info", "git_commit", "git_dirty", "utc_now"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,6 +53,19 @@ def git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return (p.stdout.strip() or None) if p.returncode == 0 else None
+
+
+def git_dirty() -> bool | None:
+    """True when tracked files of the checkout differ from :func:`git_commit` (the code that
+    ran is not exactly that commit's); None where unknown (no git, or ``$FE2_GIT_COMMIT``)."""
+    if os.environ.get("FE2_GIT_COMMIT"):
+        return None
+    try:
+        p = subprocess.run(["git", "-C", str(_ROOT), "status", "--porcelain",
+                            "--untracked-files=no"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(p.stdout.strip()) if p.returncode == 0 else None
 
 
 def utc_now() -> str:

@@ -148,7 +148,7 @@ def provenance(inputs: dict, network_meta: dict | None = None) -> dict:
     import scipy
 
     from .. import __version__
-    from ..provenance import git_commit, machine_info, utc_now
+    from ..provenance import git_commit, git_dirty, machine_info, utc_now
     return {
         "command": "fe2 rve",
         "argv": list(sys.argv),
@@ -156,7 +156,7 @@ def provenance(inputs: dict, network_meta: dict | None = None) -> dict:
         "network": network_meta,
         "versions": {"fe2_dolfinx": __version__, "python": platform.python_version(),
                      "numpy": numpy.__version__, "scipy": scipy.__version__},
-        "git_commit": git_commit(),
+        "git_commit": git_commit(), "git_dirty": git_dirty(),
         "date": utc_now(),
         "machine": machine_info(),
     }

@@ -20,7 +20,6 @@ import json
 import logging
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -63,18 +62,11 @@ def _provenance_once() -> dict:
         info["basix"] = basix.__version__
     except ImportError:                                   # pragma: no cover
         pass
-    root = Path(__file__).resolve().parents[2]
-    try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10)
-        if out.returncode == 0:
-            info["git_commit"] = out.stdout.strip()
-            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                    "--untracked-files=no"], capture_output=True, text=True,
-                                   timeout=10)
-            info["git_dirty"] = bool(dirty.stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        pass
+    from ..provenance import git_commit, git_dirty
+    commit = git_commit()
+    if commit is not None:
+        info["git_commit"] = commit
+        info["git_dirty"] = git_dirty()
     return info
 
 

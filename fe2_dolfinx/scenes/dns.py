@@ -329,7 +329,7 @@ def run_dns(scene: Scene, outdir=None, *, seed: int | None = None, probes: dict 
     """
     from ..micro.dns import solve_load_path
     from ..micro.network import save_network
-    from ..provenance import git_commit, machine_info, utc_now
+    from ..provenance import git_commit, git_dirty, machine_info, utc_now
     outdir = Path(outdir or f"{scene.output_dir()}_dns")
     model, path, info = dns_from_scene(scene, seed=seed, backend=backend, density=density)
     ell = info["averaging_length"]
@@ -339,6 +339,7 @@ def run_dns(scene: Scene, outdir=None, *, seed: int | None = None, probes: dict 
     record = {"kind": "whole-network reference",
               "scene": {"file": str(scene.path) if scene.path else None, "input": scene.raw},
               "provenance": {"machine": machine_info(), "git_commit": git_commit(),
+                             "git_dirty": git_dirty(),
                              "started": utc_now()},
               "sample": info, "probes": allp, "load_path": path.__dict__ | {"stops": list(path.stops)},
               "status": "running", "steps": []}

@@ -481,7 +481,7 @@ def _cell_probe_name(div) -> str:
 def run_speed_error(study: Study, outdir=None, only=None) -> dict:
     """Run a speed-error study; write ``table.csv``, ``table.md``, ``cost_error.png`` and
     ``study.json`` into ``outdir`` (default ``out_study_<name>``); returns the summary."""
-    from ..provenance import git_commit, machine_info, utc_now
+    from ..provenance import git_commit, git_dirty, machine_info, utc_now
     from .dns import central_cell_box
     outdir = Path(outdir or f"out_study_{study.name}")
     outdir.mkdir(parents=True, exist_ok=True)
@@ -511,6 +511,7 @@ def run_speed_error(study: Study, outdir=None, only=None) -> dict:
     record = {"study": study.name, "scene": str(study.scene_path), "set": study.set,
               "strains": strains, "loads": loads, "grip": grip, "reference": study.reference,
               "provenance": {"machine": machine_info(), "git_commit": git_commit(),
+                             "git_dirty": git_dirty(),
                              "started": utc_now()},
               "variants": [v.__dict__ for v in variants], "runs": {}}
     rows = {}
@@ -717,7 +718,7 @@ def run_ensemble(scene_paths, seeds: int, outdir=None, overrides=(), ranks: int 
     (``points`` loads equally spaced up to the target), and write ``ensemble.csv`` (mean,
     spread, min, max of grip force, γ, φ per scene and load; force ratios to the first scene,
     member by member), ``ensemble.json`` and the band figures. Returns the summary."""
-    from ..provenance import git_commit, machine_info, utc_now
+    from ..provenance import git_commit, git_dirty, machine_info, utc_now
     if seeds < 1:
         raise InputError(f"seeds: expected an integer >= 1, got {seeds}")
     paths = [_scene_file(p, None) for p in scene_paths]
@@ -733,6 +734,7 @@ def run_ensemble(scene_paths, seeds: int, outdir=None, overrides=(), ranks: int 
     outdir.mkdir(parents=True, exist_ok=True)
     res = {"scenes": [str(p) for p in paths], "seeds": seeds, "set": list(overrides),
            "provenance": {"machine": machine_info(), "git_commit": git_commit(),
+                             "git_dirty": git_dirty(),
                           "started": utc_now()}, "members": {}}
     data = {}
     for p, raw, sc, grid in scenes:
