@@ -37,6 +37,9 @@ def add_parser(subparsers) -> None:
                    help="match the sample's fibril length per area to the RVE law's (default), "
                         "or use the RVE's fibril count per averaging area as it is")
     p.add_argument("--plot", action="store_true", help="draw the deformed network at the end")
+    p.add_argument("--resume", action="store_true",
+                   help="go on with the stopped run in --out from its latest saved equilibrium "
+                        "(same scene and sample; its outputs up to there are kept)")
     p.add_argument("--check", action="store_true",
                    help="build the sample network, print its statistics and stop")
     p.set_defaults(func=run)
@@ -53,8 +56,11 @@ def run(args: argparse.Namespace) -> int:
                                     density=args.density)
         print(json.dumps({k: v for k, v in info.items() if k != "clean"}, indent=1))
         return 0
+    if args.resume and not args.out:
+        log.error("fe2 dns --resume: give the stopped run's folder with --out")
+        return 2
     res = run_dns(scene, args.out, seed=args.seed, plot=args.plot, backend=args.backend,
-                  density=args.density)
+                  density=args.density, resume=args.resume)
     if res.failed:
         log.error("whole network: %s (outputs so far in %s)", res.failed, res.outdir)
         return 1

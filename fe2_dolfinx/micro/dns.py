@@ -165,6 +165,7 @@ class DNSStep:
     cpu: float
     stable: bool | None
     predictor: str
+    next_dlam: float | None = None   # the increment the path tries next (a resumed path's)
 
     def to_dict(self) -> dict:
         return {"step": self.step, "load": self.load, "dlam": self.dlam,
@@ -172,7 +173,7 @@ class DNSStep:
                 "grip_displacement": {k: list(v) for k, v in self.displacement.items()},
                 "iterations": self.iterations, "residual": self.residual,
                 "cutbacks": self.cutbacks, "wall": self.wall, "cpu": self.cpu,
-                "stable": self.stable, "predictor": self.predictor}
+                "stable": self.stable, "predictor": self.predictor, "next_dlam": self.next_dlam}
 
 
 @dataclass(eq=False)
@@ -329,7 +330,8 @@ def _stop_list(path: DNSLoadPath) -> list:
 
 
 def solve_load_path(model: WholeNetwork, path: DNSLoadPath = DNSLoadPath(), on_step=(),
-                    x_start=None, lam_start: float = 0.0):
+                    x_start=None, lam_start: float = 0.0, theta_start=None,
+                    dlam_start: float | None = None, step_start: int = 0):
     """March the grips from ``lam_start`` to ``path.target``; returns the accepted steps.
 
     ``on_step``: callables ``f(model, step, x, result)`` after each accepted step (``x`` the
@@ -337,15 +339,25 @@ def solve_load_path(model: WholeNetwork, path: DNSLoadPath = DNSLoadPath(), on_s
     by ``path.cutback``; below ``path.min_step`` the path stops and the steps so far are
     returned with ``model.failed`` set to the message (nothing raised: the outputs so far
     stand).
+
+    A path resumed from a saved equilibrium: ``x_start`` (N, 2) at ``lam_start``, its angles
+    ``theta_start`` (n_triples,) (default: measured from ``x_start``, the branch nearest the
+    reference angles), the next increment ``dlam_start`` (default ``path.initial_step``) and
+    the number of steps already taken ``step_start``; the tangent predictor is rebuilt at
+    ``x_start``.
     """
     topo = model.topo
     fn = topo.fnodes
     x = model.X.copy() if x_start is None else np.array(x_start, float)
     lam = float(lam_start)
-    theta = None
+    theta = None if theta_start is None else np.array(theta_start, float)
     rate = None
-    dlam = float(path.initial_step)
-    steps, k, cut = [], 0, 0
+    if x_start is not None:
+        if theta is None and len(topo.triples):
+            theta = model.mech.evaluate(x[None], model.caps(lam), need_K=False)["theta"][0]
+        rate = model.tangent_rate(x, lam, theta) if lam > 0 else None
+    dlam = float(path.initial_step if dlam_start is None else dlam_start)
+    steps, k, cut = [], int(step_start), 0
     model.failed = None
     stops = _stop_list(path)
     while lam < path.target - 1e-12:
@@ -422,15 +434,16 @@ def solve_load_path(model: WholeNetwork, path: DNSLoadPath = DNSLoadPath(), on_s
                       residual=float(eq.residual[0]), cutbacks=cut,
                       wall=time.perf_counter() - t0, cpu=time.process_time() - c0,
                       stable=stable, predictor=how)
+        cut = 0
+        if its <= path.grow_below:
+            dlam = min(dlam * path.growth, path.max_step)
+        rec.next_dlam = dlam
         steps.append(rec)
         log.info("whole network: step %d load %.5g (+%.3g): %d its, %s predictor, grip "
                  "forces %s, %.1f s", k, lam, d, its, how,
                  {n: round(v[0], 6) for n, v in rec.reactions.items()}, rec.wall)
         for f in on_step:
             f(model, rec, x, eq)
-        cut = 0
-        if its <= path.grow_below:
-            dlam = min(dlam * path.growth, path.max_step)
     return steps
 
 

@@ -18,7 +18,9 @@ Outputs (``outdir``), written as the run goes:
 * ``run.json``: scene input, provenance, the sample's statistics (fibrils, nodes, segments,
   gripped nodes, fibril length density against the RVE's), the step records;
 * ``network.npz``: the cleaned sample network; ``state_NNNN.npz``: node positions at the
-  stops of the load path and at the end; ``deformed_network.png`` (with ``plot=True``).
+  stops of the load path and at the end; ``state_last.npz``: the latest step's equilibrium
+  (positions, angles, load, next increment), from which a stopped run goes on
+  (``resume=True``, ``fe2 dns --resume``); ``deformed_network.png`` (with ``plot=True``).
 
 Not dolfinx: this runs without the FEniCSx stack (and serially; the engine is not parallel).
 """
@@ -226,29 +228,36 @@ class DNSRun:
 class _Writer:
     """forces.csv, probe(s).csv, run.json and the stop states, written per step."""
 
-    def __init__(self, outdir, model, record, ell, probes, save_at):
+    def __init__(self, outdir, model, record, ell, probes, save_at, keep_steps=None,
+                 spent=(0.0, 0.0)):
         self.outdir = Path(outdir)
         self.outdir.mkdir(parents=True, exist_ok=True)
         self.model, self.record, self.ell = model, record, ell
         self.probes = probes
         self.save_at = sorted(save_at)
-        self.t0, self.c0 = time.perf_counter(), time.process_time()
+        # wall and CPU seconds of the run's earlier part (a resumed run's totals include it)
+        self.t0, self.c0 = time.perf_counter() - spent[0], time.process_time() - spent[1]
         names = [g.name for g in model.grips]
-        self.fcsv = open(self.outdir / "forces.csv", "w", newline="")
-        self.fw = csv.writer(self.fcsv)
         head = ["step", "load"]
         for g in names:
             head += [f"{g}_ux", f"{g}_uy", f"{g}_Rx", f"{g}_Ry"]
-        self.fw.writerow(head + ["newton_iterations", "residual", "cutbacks", "wall", "cpu",
-                                 "stable", "predictor"])
         self.keys = ["gamma", "gamma_xx", "gamma_yy", "phi", "phi_deg", "cos_phi", "sin_phi",
                      "Omega_xx", "Omega_xy", "Omega_yy", "segments", "area"]
-        self.pcsv = open(self.outdir / "probe.csv", "w", newline="")
-        self.pw = csv.writer(self.pcsv)
-        self.pw.writerow(["step", "load", "probe_x", "probe_y"] + self.keys)
-        self.acsv = open(self.outdir / "probes.csv", "w", newline="")
-        self.aw = csv.writer(self.acsv)
-        self.aw.writerow(["step", "load", "probe", "x0", "y0", "x1", "y1"] + self.keys)
+        heads = {"forces.csv": head + ["newton_iterations", "residual", "cutbacks", "wall", "cpu",
+                                       "stable", "predictor"],
+                 "probe.csv": ["step", "load", "probe_x", "probe_y"] + self.keys,
+                 "probes.csv": ["step", "load", "probe", "x0", "y0", "x1", "y1"] + self.keys}
+        files = {}
+        for name, h in heads.items():
+            rows = _rows_up_to(self.outdir / name, h, keep_steps) if keep_steps else []
+            f = open(self.outdir / name, "w", newline="")
+            w = csv.writer(f)
+            w.writerow(h)
+            w.writerows(rows)
+            f.flush()
+            files[name] = (f, w)
+        (self.fcsv, self.fw), (self.pcsv, self.pw), (self.acsv, self.aw) = \
+            files["forces.csv"], files["probe.csv"], files["probes.csv"]
         self._write_json()
 
     def __call__(self, model, rec, x, eq):
@@ -274,8 +283,12 @@ class _Writer:
         self._last = (rec.step, rec.load, x)
         if any(abs(rec.load - a) < 1e-9 for a in self.save_at):
             self._save_state()
+        tmp = self.outdir / "state_last.tmp.npz"
+        np.savez(tmp, x=x, theta=eq.theta[0], load=rec.load, step=rec.step,
+                 next_dlam=rec.next_dlam)
         self.record["steps"].append(rec.to_dict())
         self._write_json()
+        os.replace(tmp, self.outdir / "state_last.npz")     # after the records it belongs to
 
     def _write_json(self):
         self.record["wall_s"] = time.perf_counter() - self.t0
@@ -302,6 +315,74 @@ class _Writer:
             f.close()
 
 
+def _rows_up_to(path: Path, head: list, steps: int) -> list:
+    """The data rows of a run's CSV file with step ≤ ``steps`` (a resumed run keeps them).
+
+    Raises:
+        InputError: the file is missing or has other columns than ``head``.
+    """
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as exc:
+        raise InputError(f"resume: cannot read {path} ({exc})") from None
+    if not rows or rows[0] != head:
+        raise InputError(f"resume: {path} has the columns {rows[0] if rows else []}, "
+                         f"expected {head}")
+    return [r for r in rows[1:] if r and int(r[0]) <= steps]
+
+
+def _resume_point(outdir: Path, info: dict) -> dict:
+    """Where a stopped whole-network run in ``outdir`` goes on: its record and the latest
+    saved equilibrium (``state_last.npz``, else the latest ``state_NNNN.npz``).
+
+    Raises:
+        InputError: no run to resume there, a finished one, another sample, or no state.
+    """
+    try:
+        rec = json.loads((outdir / "run.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"resume: no whole-network run record in {outdir} ({exc})") from None
+    if rec.get("status") == "completed":
+        raise InputError(f"resume: the run in {outdir} is completed; nothing to resume")
+    old = rec.get("sample", {})
+    for k in ("seed", "size", "n_fibrils", "nodes", "segments", "free_dofs", "topology_sha1"):
+        if old.get(k) != _jsonable_tree(info.get(k)):
+            raise InputError(f"resume: the run in {outdir} is of another sample ({k} "
+                             f"{old.get(k)!r}, this scene gives {info.get(k)!r})")
+    cands = sorted(outdir.glob("state_[0-9][0-9][0-9][0-9].npz"))
+    if (outdir / "state_last.npz").is_file():
+        cands.append(outdir / "state_last.npz")
+    best = None
+    for f in cands:
+        with np.load(f, allow_pickle=False) as z:
+            st = {k: z[k] for k in z.files}
+        if best is None or int(st["step"]) > int(best["step"]):
+            best = st
+    if best is None:
+        raise InputError(f"resume: no saved state (state_*.npz) in {outdir}")
+    k = int(best["step"])
+    steps = [s for s in rec.get("steps", []) if int(s["step"]) <= k]
+    if len(steps) != k:
+        raise InputError(f"resume: {outdir}/run.json records {len(steps)} steps up to the "
+                         f"saved state's step {k}")
+    nxt = best.get("next_dlam")
+    if nxt is None or not np.isfinite(float(nxt)):
+        nxt = steps[-1].get("next_dlam") if steps else None
+    if nxt is None and steps:       # a record without it: the largest of the last increments
+        nxt = max(float(s["dlam"]) for s in steps[-3:])     # (the last may end at a stop)
+    return {"record": rec, "steps": steps, "x": best["x"], "load": float(best["load"]),
+            "step": k, "theta": best.get("theta"),
+            "next_dlam": None if nxt is None else float(nxt),
+            # the cost of the part kept: the steps' own seconds plus the set-up before them
+            "spent": (float(sum(s["wall"] for s in steps)) + float(old.get("generation_s", 0.0)),
+                      float(sum(s["cpu"] for s in steps)) + float(old.get("generation_s", 0.0)))}
+
+
+def _jsonable_tree(o):
+    return json.loads(json.dumps(o, default=_jsonable))
+
+
 def _jsonable(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
@@ -312,7 +393,7 @@ def _jsonable(o):
 
 def run_dns(scene: Scene, outdir=None, *, seed: int | None = None, probes: dict | None = None,
             plot: bool = False, backend: str | None = None,
-            density: str = "length") -> DNSRun:
+            density: str = "length", resume: bool = False) -> DNSRun:
     """Run a scene's whole-network reference to its target load, writing as it goes.
 
     Args:
@@ -322,6 +403,12 @@ def run_dns(scene: Scene, outdir=None, *, seed: int | None = None, probes: dict 
             central element's box (:func:`central_cell_box`) is always the first, "central".
         plot: also draw the deformed network at the end (``deformed_network.png``).
         density: "length" or "nucleation" (:func:`dns_from_scene`).
+        resume: go on with the stopped run in ``outdir`` (same scene and sample) from its
+            latest saved equilibrium: its outputs up to that step are kept, its steps after it
+            are taken again; the record's wall and CPU seconds include the part kept.
+
+    Raises:
+        InputError: ``resume`` without a stopped run of this sample in ``outdir``.
 
     Returns:
         the :class:`DNSRun` (``failed`` holds the message if the load path stopped early; its
@@ -349,11 +436,25 @@ def run_dns(scene: Scene, outdir=None, *, seed: int | None = None, probes: dict 
              *info["size_averaging_lengths"], info["n_fibrils"],
              info["nucleation_density"], info["nodes"], info["segments"],
              info["free_dofs"], info["gripped_nodes"], info["length_density_ratio"])
-    writer = _Writer(outdir, model, record, ell, allp, list(path.stops) + [path.target])
-    save_network(model.network, outdir / "network.npz")
+    start = {}
+    if resume:
+        rp = _resume_point(outdir, info)
+        record["steps"] = rp["steps"]
+        record["resumed"] = rp["record"].get("resumed", []) + [
+            {"from_step": rp["step"], "load": rp["load"], "at": utc_now(),
+             "git_commit": record["provenance"]["git_commit"]}]
+        record["provenance"]["started"] = rp["record"]["provenance"].get("started")
+        start = dict(x_start=rp["x"], lam_start=rp["load"], theta_start=rp["theta"],
+                     dlam_start=rp["next_dlam"], step_start=rp["step"])
+        log.info("whole network: resuming %s at step %d, load %.5g", outdir, rp["step"],
+                 rp["load"])
+    writer = _Writer(outdir, model, record, ell, allp, list(path.stops) + [path.target],
+                     keep_steps=start.get("step_start"), spent=rp["spent"] if resume else (0, 0))
+    if not resume:
+        save_network(model.network, outdir / "network.npz")
     steps = []
     try:
-        steps = solve_load_path(model, path, on_step=[writer])
+        steps = solve_load_path(model, path, on_step=[writer], **start)
     except BaseException as exc:
         writer.close("failed", f"{type(exc).__name__}: {exc}")
         raise

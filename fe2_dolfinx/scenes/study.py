@@ -344,21 +344,41 @@ def _completed(folder: Path, spec: dict) -> bool:
         return False
 
 
+def _stopped_dns(folder: Path, spec: dict) -> bool:
+    """A whole-network run of the same spec in ``folder`` that was stopped (killed: its
+    record still says running) with a saved equilibrium to go on from."""
+    if spec.get("kind") != "dns":
+        return False
+    try:
+        old = json.loads(_spec_file(folder).read_text())
+        rec = json.loads((folder / "run.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return old == spec and rec.get("status") == "running" and \
+        any(folder.glob("state_*.npz"))
+
+
 def run_one(spec: dict, folder: Path, ranks: int = 1, timeout=None) -> dict:
     """Run one FE² or whole-network run in its own process; returns its cost record
-    (``wall_s``, ``cpu_s``, ``returncode``, ``reused``). Reuses a completed run of the same
-    spec in ``folder``."""
+    (``wall_s``, ``cpu_s``, ``returncode``, ``reused``, ``resumed``). Reuses a completed run
+    of the same spec in ``folder``; a stopped whole-network run of the same spec goes on from
+    its latest saved equilibrium (its cost then is that of its run record: the kept steps'
+    seconds, the sample's generation and the new part)."""
     folder = Path(folder)
     if _completed(folder, spec):
         cost = json.loads((folder / "cost.json").read_text())
         cost["reused"] = True
         return cost
+    resume = _stopped_dns(folder, spec)
     folder.mkdir(parents=True, exist_ok=True)
-    for f in ("run.json", "forces.csv", "cost.json"):
-        (folder / f).unlink(missing_ok=True)
+    if not resume:
+        for f in ("run.json", "forces.csv", "cost.json"):
+            (folder / f).unlink(missing_ok=True)
+        for f in folder.glob("state_*.npz"):
+            f.unlink()
     _spec_file(folder).write_text(json.dumps(spec, indent=1))
     cmd = [sys.executable, "-m", "fe2_dolfinx.scenes.study", "--worker",
-           str(_spec_file(folder))]
+           str(_spec_file(folder))] + (["--resume"] if resume else [])
     if spec["kind"] == "fe2" and ranks > 1:
         cmd = ["mpirun", "-n", str(int(ranks))] + cmd
     env = dict(os.environ)
@@ -377,14 +397,23 @@ def run_one(spec: dict, folder: Path, ranks: int = 1, timeout=None) -> dict:
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     cost = {"wall_s": wall, "cpu_s": cpu, "returncode": rc, "ranks": ranks if
-            spec["kind"] == "fe2" else 1, "command": shlex.join(cmd), "reused": False}
+            spec["kind"] == "fe2" else 1, "command": shlex.join(cmd), "reused": False,
+            "resumed": resume}
+    if resume:
+        try:
+            rec = json.loads((folder / "run.json").read_text())
+            cost.update(wall_s=float(rec["wall_s"]), cpu_s=float(rec["cpu_s"]),
+                        this_part_wall_s=wall, this_part_cpu_s=cpu)
+        except (OSError, json.JSONDecodeError, KeyError):
+            pass
     (folder / "cost.json").write_text(json.dumps(cost, indent=1))
     return cost
 
 
-def _worker(spec_path) -> int:
+def _worker(spec_path, resume: bool = False) -> int:
     """The worker process: one FE² run (with the probe element's extras) or one whole
-    network, from a spec file written by :func:`run_one`."""
+    network (``resume``: going on with its stopped run), from a spec file written by
+    :func:`run_one`."""
     from .._logging import setup_logging
     setup_logging(0, False)
     spec = json.loads(Path(spec_path).read_text())
@@ -394,7 +423,7 @@ def _worker(spec_path) -> int:
         from .dns import run_dns
         scene = parse_scene(spec["raw"], Path(spec["path"]), create_models=False)
         res = run_dns(scene, folder, seed=spec.get("seed"), probes=spec.get("probes"),
-                      density=spec.get("density", "length"))
+                      density=spec.get("density", "length"), resume=resume)
         return 1 if res.failed else 0
     from mpi4py import MPI
 
@@ -794,8 +823,9 @@ def run_ensemble(scene_paths, seeds: int, outdir=None, overrides=(), ranks: int 
 
 # ------------------------------------------------------------------ worker entry point
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
-        sys.exit(_worker(sys.argv[2]))
+    if len(sys.argv) in (3, 4) and sys.argv[1] == "--worker" and \
+            sys.argv[3:] in ([], ["--resume"]):
+        sys.exit(_worker(sys.argv[2], resume=len(sys.argv) == 4))
     print("usage: python -m fe2_dolfinx.scenes.study --worker SPEC.json "
           "(the study's worker; use `fe2 study`)", file=sys.stderr)
     sys.exit(2)

@@ -198,8 +198,10 @@ def test_run_dns_writes_forces_probe_and_record(tmp_path):
     assert len(pr) == len(rows) and float(pr[0]["probe_y"]) == pytest.approx(0.125)
     allp = list(csv.DictReader(open(tmp_path / "d" / "probes.csv")))
     assert {r["probe"] for r in allp} == {"central", "whole"}
-    assert sorted(p.name for p in (tmp_path / "d").glob("state_*.npz")) == \
+    assert sorted(p.name for p in (tmp_path / "d").glob("state_[0-9]*.npz")) == \
         [f"state_{s.step:04d}.npz" for s in res.steps]               # both are stops
+    with np.load(tmp_path / "d" / "state_last.npz") as z:
+        assert int(z["step"]) == res.steps[-1].step and float(z["load"]) == 1.0
 
 
 def test_dns_scene_errors():
@@ -227,3 +229,88 @@ def test_default_newton_options_keep_validity_checks():
     from fe2_dolfinx.micro.dns import DNS_NEWTON
     o = NewtonOptions(**DNS_NEWTON)
     assert o.max_gap_closure > 0 and o.max_dstretch == math.inf and o.max_rotation == math.inf
+
+
+def _killed_after(scene, outdir, steps):
+    """Run the whole network in a forked process that dies (os._exit: no clean-up, as a
+    killed job) right after its step ``steps`` was written."""
+    import multiprocessing as mp
+    import os
+
+    def child():
+        import fe2_dolfinx.scenes.dns as D
+        orig = D._Writer.__call__
+
+        def call(self, model, rec, x, eq):
+            orig(self, model, rec, x, eq)
+            if rec.step == steps:
+                os._exit(0)
+        D._Writer.__call__ = call
+        D.run_dns(scene, outdir)
+    p = mp.get_context("fork").Process(target=child)
+    p.start()
+    p.join()
+    assert p.exitcode == 0
+
+
+def test_a_killed_run_resumes_where_it_stopped(tmp_path):
+    """A whole-network run killed after its second of four steps goes on from its last saved
+    equilibrium (``resume=True``) and ends with the forces, probes and step records of the run
+    that was not stopped; the record notes the resumption and counts the kept part's cost."""
+    from fe2_dolfinx.errors import InputError
+    from fe2_dolfinx.scenes import parse_scene
+    from fe2_dolfinx.scenes.dns import run_dns
+    raw = copy.deepcopy(SCENE)
+    raw["load"] = {"initial_step": 0.25, "max_step": 0.25, "stops": []}
+    sc = parse_scene(copy.deepcopy(raw), create_models=False)
+    whole = run_dns(sc, tmp_path / "a")
+    assert [s.step for s in whole.steps] == [1, 2, 3, 4]
+    _killed_after(sc, tmp_path / "b", 2)
+    rec = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert rec["status"] == "running" and len(rec["steps"]) == 2
+    res = run_dns(parse_scene(copy.deepcopy(raw), create_models=False), tmp_path / "b",
+                  resume=True)
+    assert res.failed is None and [s.step for s in res.steps] == [3, 4]
+    for name in ("forces.csv", "probe.csv", "probes.csv"):
+        a = list(csv.DictReader(open(tmp_path / "a" / name)))
+        b = list(csv.DictReader(open(tmp_path / "b" / name)))
+        assert len(a) == len(b) == 4, name
+        for ra, rb in zip(a, b):
+            for k in ra:
+                if k in ("wall", "cpu", "predictor", "probe"):
+                    continue
+                np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-9, atol=1e-12,
+                                           err_msg=f"{name} {k}")
+    rec = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert rec["status"] == "completed" and [s["step"] for s in rec["steps"]] == [1, 2, 3, 4]
+    assert rec["resumed"][0]["from_step"] == 2 and rec["cpu_s"] >= sum(
+        s["cpu"] for s in rec["steps"])
+    with pytest.raises(InputError, match="completed"):
+        run_dns(sc, tmp_path / "b", resume=True)
+    other = copy.deepcopy(raw)
+    other["regions"][0]["params"]["generate"]["seed"] = 99
+    _killed_after(sc, tmp_path / "c", 1)
+    with pytest.raises(InputError, match="another sample"):
+        run_dns(parse_scene(other, create_models=False), tmp_path / "c", resume=True)
+
+
+def test_study_goes_on_with_a_stopped_whole_network(tmp_path):
+    """The study's runner resumes a stopped whole-network run of the same spec (a study called
+    again after its session ended) instead of starting it again; its cost counts both parts."""
+    from fe2_dolfinx.scenes import parse_scene
+    from fe2_dolfinx.scenes.study import _spec_file, run_one
+    raw = copy.deepcopy(SCENE)
+    raw["load"] = {"initial_step": 0.25, "max_step": 0.25, "stops": []}
+    spec = {"kind": "dns", "raw": raw, "path": str(tmp_path / "scene.toml"), "seed": None,
+            "probes": {}, "density": "length"}
+    folder = tmp_path / "runs" / "dns" / "s0"
+    sc = parse_scene(copy.deepcopy(raw), tmp_path / "scene.toml", create_models=False)
+    _killed_after(sc, folder, 3)
+    _spec_file(folder).write_text(json.dumps(spec))
+    cost = run_one(spec, folder)
+    assert cost["returncode"] == 0 and cost["resumed"] and not cost["reused"]
+    rec = json.loads((folder / "run.json").read_text())
+    assert rec["status"] == "completed" and rec["resumed"][0]["from_step"] == 3
+    assert cost["cpu_s"] == rec["cpu_s"] >= sum(s["cpu"] for s in rec["steps"])   # the whole run
+    assert len(list(csv.DictReader(open(folder / "forces.csv")))) == 4
+    assert run_one(spec, folder)["reused"]                   # now completed: reused as it is
