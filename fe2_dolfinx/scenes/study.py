@@ -386,7 +386,7 @@ def run_one(spec: dict, folder: Path, ranks: int = 1, timeout=None) -> dict:
     env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    with open(folder / "log.txt", "w") as logf:
+    with open(folder / "log.txt", "a" if resume else "w") as logf:       # a resumed run: appended
         try:
             p = subprocess.run(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env,
                                timeout=timeout)
