@@ -41,6 +41,9 @@ def add_parser(subparsers) -> None:
                    "(regions[*].KEY: every region)")
     s.add_argument("--ranks", type=int, default=None, help="MPI ranks per FE² run")
     s.add_argument("--list", action="store_true", help="list the variants and stop")
+    s.add_argument("--report", action="store_true",
+                   help="run nothing: the tables from the runs already in --out, running or "
+                        "stopped ones included (their status and forces so far)")
     s.set_defaults(func=_speed_error)
     e = sub.add_parser("ensemble", help="the same scene(s) with K seeds: mean and spread",
                        description="Run each scene K times with derived micromesh seeds and "
@@ -69,7 +72,7 @@ def _speed_error(args: argparse.Namespace) -> int:
             print(f"{v.name:24s} {v.group:18s} runs {v.seeds}  {' '.join(v.set)}")
         print(f"reference: {study.reference}; strains {study.strains}; set {study.set}")
         return 0
-    res = run_speed_error(study, args.out, only=args.only)
+    res = run_speed_error(study, args.out, only=args.only, report=args.report)
     log.info("study %s done: %d rows; table in %s", study.name, len(res["table"]),
              args.out or f"out_study_{study.name}")
     return 0

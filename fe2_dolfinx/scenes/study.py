@@ -507,9 +507,28 @@ def _cell_probe_name(div) -> str:
 
 
 # ------------------------------------------------------------------ the speed-error study
-def run_speed_error(study: Study, outdir=None, only=None) -> dict:
+def _cost_so_far(folder: Path) -> dict | None:
+    """The cost record of a run already in ``folder`` (completed: its ``cost.json``; running
+    or stopped: the seconds its run record has so far), or None where there is no run."""
+    try:
+        return {**json.loads((folder / "cost.json").read_text()), "reused": True}
+    except (OSError, json.JSONDecodeError):
+        pass
+    try:
+        rec = json.loads((folder / "run.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return {"wall_s": float(rec.get("wall_s", np.nan)), "cpu_s": float(rec.get("cpu_s", np.nan)),
+            "returncode": None, "reused": True, "partial": True}
+
+
+def run_speed_error(study: Study, outdir=None, only=None, report: bool = False) -> dict:
     """Run a speed-error study; write ``table.csv``, ``table.md``, ``cost_error.png`` and
-    ``study.json`` into ``outdir`` (default ``out_study_<name>``); returns the summary."""
+    ``study.json`` into ``outdir`` (default ``out_study_<name>``); returns the summary.
+
+    ``report``: run nothing; the tables from the runs already in ``outdir``, completed or not
+    (a stopped or running run gives its forces up to where it got, its status in the table,
+    and its seconds so far; a variant without any run is left out)."""
     from ..provenance import git_commit, git_dirty, machine_info, utc_now
     from .dns import central_cell_box
     outdir = Path(outdir or f"out_study_{study.name}")
@@ -557,10 +576,14 @@ def run_speed_error(study: Study, outdir=None, only=None) -> dict:
             folder = outdir / "runs" / "dns" / f"s{k}"
             log.info("study %s: whole network, sample %d/%d -> %s", study.name, k + 1,
                      study.dns_seeds, folder)
-            cost = run_one(spec, folder, 1, study.timeout)
+            cost = _cost_so_far(folder) if report else run_one(spec, folder, 1, study.timeout)
+            if cost is None:
+                continue
             got = _read(folder, loads, grip)
             got["phi_by_mesh"] = {n: _read_probes(folder, loads, n).tolist() for n in boxes}
             members.append((cost, got, folder))
+        if not members:
+            raise InputError(f"study --report: no whole-network run in {outdir / 'runs' / 'dns'}")
         rows["dns"] = _row("whole network", "reference", members, loads, None)
     for v in variants:
         members = []
@@ -570,12 +593,17 @@ def run_speed_error(study: Study, outdir=None, only=None) -> dict:
             folder = outdir / "runs" / _slug(v.name) / f"m{k}"
             log.info("study %s: %s, run %d/%d -> %s", study.name, v.name, k + 1, v.seeds,
                      folder)
-            cost = run_one(spec, folder, study.ranks, study.timeout)
+            cost = _cost_so_far(folder) if report else run_one(spec, folder, study.ranks,
+                                                               study.timeout)
+            if cost is None:
+                continue
             got = _read(folder, loads, grip)
             members.append((cost, got, folder))
             log.info("  %s: %s, %.1f s wall, %.1f s CPU, F at %s: %s", v.name, got["status"],
                      cost["wall_s"], cost["cpu_s"], strains,
                      np.array2string(got["F"], precision=5))
+        if not members:
+            continue
         sc_div = vraw[v.name]["mesh"]["divisions"]
         rows[v.name] = _row(v.name, v.group, members, loads, _cell_probe_name(sc_div))
         _write_outputs(outdir, study, record, rows, strains)      # as it goes

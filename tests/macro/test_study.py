@@ -144,6 +144,24 @@ def test_quick_speed_error_study(tmp_path):
     rec2 = json.loads((out / "study.json").read_text())
     assert all(all(r["reused"]) for r in rec2["rows"].values())
     assert list(csv.DictReader(open(out / "table.csv")))[1]["F@10%"] == rows[1]["F@10%"]
+    # --report runs nothing: the same table from the runs there; a stopped reference gives its
+    # forces up to where it got; a variant without a run is left out
+    import shutil
+    ref_dir = out / "runs" / "dns" / "s0"
+    run = json.loads((ref_dir / "run.json").read_text())
+    run["status"] = "running"
+    (ref_dir / "run.json").write_text(json.dumps(run))
+    (ref_dir / "cost.json").unlink()
+    lines = (ref_dir / "forces.csv").read_text().splitlines()
+    (ref_dir / "forces.csv").write_text("\n".join(lines[:2]) + "\n")     # its first step only
+    shutil.rmtree(out / "runs" / "affine")
+    assert main(["-q", "study", "speed-error", "case2_speed_error", "--quick", "--report",
+                 "--out", str(out)]) == 0
+    rep = {r["variant"]: r for r in csv.DictReader(open(out / "table.csv"))}
+    assert "affine" not in rep and rep["dns"]["status"] == "running"
+    assert rep["base"]["F@5%"] == {r["variant"]: r for r in rows}["base"]["F@5%"]
+    assert float(lines[1].split(",")[1]) < 0.5          # its first step is short of 5 %
+    assert all(rep["dns"][f"F@{s}"] in ("", "nan") for s in strains)
 
 
 _TINY = """
