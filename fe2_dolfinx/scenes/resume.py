@@ -25,6 +25,11 @@ __all__ = ["METHOD_PARAMS", "check_resumed_scene", "scene_difference", "method_c
 #: 20 points of the first sweep at 27.25 %) both solvers give P equal to 5e-11.
 METHOD_PARAMS = ("solver",)
 
+#: scene keys outside the regions that also only choose how equilibria are found: (table,
+#: key). ``physics.warm_start``: where each micro solve starts (the latest iterate's state or
+#: the committed one).
+METHOD_KEYS = (("physics", "warm_start"),)
+
 
 def check_resumed_scene(saved: dict, scene: dict, path, say: bool = True) -> None:
     """Refuse resuming ``scene`` (this run's scene record) from a checkpoint written under
@@ -46,6 +51,12 @@ def check_resumed_scene(saved: dict, scene: dict, path, say: bool = True) -> Non
     for what in method_changes(saved.get("input", {}), scene.get("input", {})):
         if say:
             log.warning("resume: %s (a method option: the run goes on with it)", what)
+    for table, key in METHOD_KEYS:
+        a = ((saved.get("input", {}) or {}).get(table) or {}).get(key)
+        b = ((scene.get("input", {}) or {}).get(table) or {}).get(key)
+        if a != b and say:
+            log.warning("resume: %s.%s = %r here, %r in the checkpoint (a method option: the "
+                        "run goes on with it)", table, key, b, a)
     w_old = (saved.get("input", {}) or {}).get("work", {}) or {}
     w_new = (scene.get("input", {}) or {}).get("work", {}) or {}
     if w_old != w_new and say:
@@ -76,9 +87,8 @@ def method_changes(saved: dict, now: dict) -> list[str]:
 
 
 def scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output, work, load target and stops and
-    :data:`METHOD_PARAMS`,
-    else the first key."""
+    """'' if the scene inputs agree apart from output, work, load target and stops,
+    :data:`METHOD_PARAMS` and :data:`METHOD_KEYS`, else the first key."""
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
@@ -88,6 +98,8 @@ def scene_difference(saved: dict, now: dict) -> str:
         for r in d.get("input", {}).get("regions", []) or []:
             for name in METHOD_PARAMS:
                 (r.get("params") or {}).pop(name, None)
+        for table, key in METHOD_KEYS:
+            (d.get("input", {}).get(table) or {}).pop(key, None)
         return d
 
     a, b = strip(saved), strip(now)

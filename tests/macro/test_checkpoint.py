@@ -121,18 +121,21 @@ def test_bad_resume_fails_before_any_work(tmp_out):
 
 
 def test_a_resume_may_change_the_micro_solver_but_not_the_physics(tmp_out, caplog):
-    """``params.solver`` (how an equilibrium is found) may change on resume, said in the log;
-    ``leave_saddles`` (which equilibrium is committed) may not."""
+    """``params.solver`` and ``physics.warm_start`` (how an equilibrium is found) may change on
+    resume, said in the log; ``leave_saddles`` (which equilibrium is committed) may not."""
     comm = MPI.COMM_WORLD
     run_scene(_scene(target=0.2), comm, tmp_out / "a")
     other = copy.deepcopy(SCENE)
     other["regions"][0]["params"]["solver"] = "minimize"
+    other.setdefault("physics", {})["warm_start"] = "committed"
     other["load"]["target"] = 0.4
     with caplog.at_level("WARNING", logger="fe2_dolfinx.macro.checkpoint"):
         on = run_scene(parse_scene(other), comm, tmp_out / "b", resume=tmp_out / "a")
     assert on.records and on.records[-1].load == pytest.approx(0.4)
     if comm.rank == 0:
         assert any("params.solver = 'minimize' here, None in the checkpoint" in r.getMessage()
+                   for r in caplog.records)
+        assert any("physics.warm_start = 'committed' here" in r.getMessage()
                    for r in caplog.records)
     rec = json.loads((tmp_out / "b" / "run.json").read_text())
     assert rec["scene"]["input"]["regions"][0]["params"]["solver"] == "minimize"
