@@ -35,7 +35,10 @@ Network parameters (for "network" and "affine"):
   on which the chord model's micro solve often fails, ``docs/results.md``);
 * ``alpha``, ``beta`` (fibril law, eq. 14), ``K`` (rotational stiffness), ``rotation``
   ("chord" | "energy" | "none"), ``cap`` ("macro" | number | "none"), ``cap_offset``,
-  ``theta_barrier``, ``averaging_length`` (macro length units), ``newton`` (dict of
+  ``theta_barrier``, ``averaging_length`` (macro length units; default 1), **or**
+  ``fibril_density`` ρ (fibril length per area, macro units: the averaging length is then
+  eq. 22's ``l = Σ L_R / ρ`` of the cleaned micromesh, so that micromeshes of other fibril
+  counts, or an ensemble's draws, represent the same material), ``newton`` (dict of
   :class:`~.equilibrium.NewtonOptions` fields), ``q_form`` ("objective" | "paper", network only:
   ``docs/theory.md`` §5), ``leave_saddles`` (network, energy rotation: replace converged saddle
   points by the stable state energy minimisation finds next to them; default false), ``solver``
@@ -493,6 +496,7 @@ _RVE_PARAMS = {
     "cap": lambda k, v: _parse_cap(v),
     "cap_offset": lambda k, v: _p.real(k, v, 0.0, 10.0),
     "averaging_length": lambda k, v: _p.real(k, v, 0.0, 1e6, lo_open=True),
+    "fibril_density": lambda k, v: _p.real(k, v, 0.0, 1e12, lo_open=True),
     "newton": lambda k, v: _newton_options(v),
     "q_form": lambda k, v: _p.choice(k, v, ("objective", "paper")),
     "leave_saddles": _p.flag,
@@ -502,6 +506,26 @@ _RVE_PARAMS = {
 #: accepted (checked, unused) by the affine model, so that a scene can switch a region between
 #: "network" and "affine" by changing the name only
 _AFFINE_UNUSED = ("rotation", "cap_offset", "newton")       # and K, theta_barrier
+
+
+def _density_length(params: dict, rve: dict, net) -> None:
+    """Paper eq. 22: with ``fibril_density`` ρ given, ``rve["averaging_length"]`` becomes
+    ``Σ L_R / ρ`` (``Σ L_R``: the micromesh's total fibril length, RVE units); the key
+    ``fibril_density`` is removed from ``rve``. Raises InputError when both are given."""
+    rho = rve.pop("fibril_density", None)
+    if rho is None:
+        return
+    if "averaging_length" in params:
+        raise InputError(f"network model: give averaging_length or fibril_density, not both "
+                         f"(got averaging_length = {params['averaging_length']!r} and "
+                         f"fibril_density = {params['fibril_density']!r})")
+    total = net.total_length
+    if not total > 0:
+        raise InputError(f"network model: fibril_density needs a micromesh with fibrils, got "
+                         f"a total fibril length of {total!r}")
+    rve["averaging_length"] = total / rho
+    log.info("averaging length %.6g from fibril_density %.6g (eq. 22: total fibril length "
+             "%.6g RVE units)", rve["averaging_length"], rho, total)
 
 
 def _given(params: dict, checks: dict) -> dict:
@@ -522,8 +546,12 @@ def network_settings(params: dict) -> dict:
 
     defaults = {f.name: (f.default_factory() if callable(f.default_factory) else f.default)
                 for f in dc_fields(NetworkRVE)}
-    out = {k: defaults[k] for k in _RVE_PARAMS}
+    out = {k: defaults[k] for k in _RVE_PARAMS if k in defaults}
     out.update(_given(params, _RVE_PARAMS))
+    if "fibril_density" in out:
+        raise InputError(f"network settings: fibril_density = {out['fibril_density']!r} sets "
+                         f"the averaging length per micromesh (eq. 22); here give "
+                         f"averaging_length itself")
     out["law"] = ExponentialLaw(**_given(params, _LAW_PARAMS))
     out["angular"] = AngularSpring(**_given(params, _SPRING_PARAMS))
     return out
@@ -538,6 +566,7 @@ def _network_factory(network=None, generate=None, clean=True, **params):
     rve = _given(params, _RVE_PARAMS)
     net, _ = build_network(network, generate, clean)
     _no_free_node(net)
+    _density_length(params, rve, net)
     return NetworkRVE(net, law=ExponentialLaw(**law), angular=AngularSpring(**spring), **rve)
 
 
@@ -545,14 +574,15 @@ def _affine_factory(network=None, generate=None, clean=True, **params):
     from .affine import AffineNetwork
     from .laws import ExponentialLaw
 
-    used = ("cap", "averaging_length")
+    used = ("cap", "averaging_length", "fibril_density")
     _check_keys("affine model", params, {**_LAW_PARAMS, **_SPRING_PARAMS,
                                          **{k: _RVE_PARAMS[k] for k in used + _AFFINE_UNUSED}})
     law = _given(params, _LAW_PARAMS)
     _given(params, _SPRING_PARAMS)                                  # checked, unused
     rest = _given(params, {k: _RVE_PARAMS[k] for k in used + _AFFINE_UNUSED})
     net, _ = build_network(network, generate, clean)
-    kw = {k: rest[k] for k in used if k in rest}
+    _density_length(params, rest, net)
+    kw = {k: rest[k] for k in ("cap", "averaging_length") if k in rest}
     if kw.get("cap") == "macro":            # the macro stretch cap is the network model's
         kw["cap"] = None
     return AffineNetwork(net, law=ExponentialLaw(**law), **kw)

@@ -81,6 +81,10 @@ def _region(scene: Scene) -> dict:
                          f"filling the sample), got {len(scene.regions)}: "
                          f"{[r['name'] for r in scene.regions]}")
     reg = scene.regions[0]
+    if "fibril_density" in reg["params"]:
+        raise SceneError(f"scene.regions[0].params.fibril_density = "
+                         f"{reg['params']['fibril_density']!r}: the whole network is grown at "
+                         f"the averaging length's density; give averaging_length instead")
     if reg["model"] not in ("network", "affine") or "generate" not in reg["params"]:
         raise SceneError(f"scene.regions[0]: the whole network grows the region's "
                          f"fibrillogenesis law: expected model \"network\" with "

@@ -223,6 +223,11 @@ def test_dns_scene_errors():
     raw["regions"][0]["params"] = {}
     with pytest.raises(SceneError, match="fibrillogenesis law"):
         dns_from_scene(parse_scene(raw, create_models=False))
+    raw = copy.deepcopy(SCENE)          # eq. 22's per-micromesh length: not for the sample
+    raw["regions"][0]["params"].pop("averaging_length", None)
+    raw["regions"][0]["params"]["fibril_density"] = 500.0
+    with pytest.raises(SceneError, match=r"fibril_density = 500.0: the whole network"):
+        dns_from_scene(parse_scene(raw, create_models=False))
 
 
 def test_default_newton_options_keep_validity_checks():

@@ -174,3 +174,37 @@ def test_clean_merge_tolerance_from_the_spec():
         build_network(generate=gen, clean={"merge_tol": 1.0})
     with pytest.raises(InputError, match=r"unknown key\(s\) \['tol'\]"):
         build_network(generate=gen, clean={"tol": 1e-3})
+
+
+# ---------------------------------------------------------------- eq. 22: fibril density
+_GEN = {"fibrils": 40, "kappa": 0.3, "mean_angle": 88.0, "seed": 3}
+
+
+def test_fibril_density_sets_the_averaging_length_by_eq_22():
+    """l = Σ L_R / ρ of the cleaned micromesh, for both network models; the same model as one
+    given that averaging length directly (the same P)."""
+    import numpy as np
+
+    from fe2_dolfinx.micro.protocol import Kinematics
+    rho = 250.0
+    for name in ("network", "affine"):
+        m = registry.create_model(name, generate=_GEN, fibril_density=rho, K=0.01)
+        total = m.network.total_length
+        assert m.averaging_length == pytest.approx(total / rho, rel=1e-15)
+        ref = registry.create_model(name, generate=_GEN, averaging_length=total / rho, K=0.01)
+        F = np.array([[[1.03, 0.01], [0.0, 0.99]]])
+        a = m.evaluate(Kinematics(F), m.initial_state(1))
+        b = ref.evaluate(Kinematics(F), ref.initial_state(1))
+        np.testing.assert_array_equal(a.P, b.P)
+    # a micromesh with more fibrils at the same density: a longer averaging length
+    big = registry.create_model("network", generate={**_GEN, "fibrils": 120}, fibril_density=rho)
+    small = registry.create_model("network", generate=_GEN, fibril_density=rho)
+    assert big.averaging_length > 1.3 * small.averaging_length
+
+
+def test_fibril_density_and_averaging_length_together_is_an_error_naming_both():
+    with pytest.raises(InputError, match=r"averaging_length = 0.1 and fibril_density = 250"):
+        registry.create_model("network", generate=_GEN, averaging_length=0.1,
+                              fibril_density=250.0)
+    with pytest.raises(InputError, match=r"fibril_density"):
+        registry.create_model("network", generate=_GEN, fibril_density=-1.0)
