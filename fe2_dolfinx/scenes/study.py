@@ -507,9 +507,19 @@ def _cell_probe_name(div) -> str:
 
 
 # ------------------------------------------------------------------ the speed-error study
-def _cost_so_far(folder: Path) -> dict | None:
+def _cost_so_far(folder: Path, spec: dict | None = None) -> dict | None:
     """The cost record of a run already in ``folder`` (completed: its ``cost.json``; running
-    or stopped: the seconds its run record has so far), or None where there is no run."""
+    or stopped: the seconds its run record has so far), or None where there is no run, or
+    where its ``spec.json`` is not ``spec`` (a run of an earlier definition of the variant)."""
+    if spec is not None:
+        try:
+            old = json.loads(_spec_file(folder).read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+        if old != json.loads(json.dumps(spec)):
+            log.warning("study --report: %s is a run of another spec (an earlier definition "
+                        "of its variant?): left out", folder)
+            return None
     try:
         return {**json.loads((folder / "cost.json").read_text()), "reused": True}
     except (OSError, json.JSONDecodeError):
@@ -576,7 +586,8 @@ def run_speed_error(study: Study, outdir=None, only=None, report: bool = False) 
             folder = outdir / "runs" / "dns" / f"s{k}"
             log.info("study %s: whole network, sample %d/%d -> %s", study.name, k + 1,
                      study.dns_seeds, folder)
-            cost = _cost_so_far(folder) if report else run_one(spec, folder, 1, study.timeout)
+            cost = _cost_so_far(folder, spec) if report else run_one(spec, folder, 1,
+                                                                      study.timeout)
             if cost is None:
                 continue
             got = _read(folder, loads, grip)
@@ -593,7 +604,7 @@ def run_speed_error(study: Study, outdir=None, only=None, report: bool = False) 
             folder = outdir / "runs" / _slug(v.name) / f"m{k}"
             log.info("study %s: %s, run %d/%d -> %s", study.name, v.name, k + 1, v.seeds,
                      folder)
-            cost = _cost_so_far(folder) if report else run_one(spec, folder, study.ranks,
+            cost = _cost_so_far(folder, spec) if report else run_one(spec, folder, study.ranks,
                                                                study.timeout)
             if cost is None:
                 continue

@@ -155,10 +155,15 @@ def test_quick_speed_error_study(tmp_path):
     lines = (ref_dir / "forces.csv").read_text().splitlines()
     (ref_dir / "forces.csv").write_text("\n".join(lines[:2]) + "\n")     # its first step only
     shutil.rmtree(out / "runs" / "affine")
+    # a run of an earlier definition of its variant (another spec) is not read either
+    qdir = out / "runs" / "Q_off" / "m0"
+    spec = json.loads((qdir / "spec.json").read_text())
+    spec["raw"]["physics"]["use_Q"] = True
+    (qdir / "spec.json").write_text(json.dumps(spec))
     assert main(["-q", "study", "speed-error", "case2_speed_error", "--quick", "--report",
                  "--out", str(out)]) == 0
     rep = {r["variant"]: r for r in csv.DictReader(open(out / "table.csv"))}
-    assert "affine" not in rep and rep["dns"]["status"] == "running"
+    assert "affine" not in rep and "Q off" not in rep and rep["dns"]["status"] == "running"
     assert rep["base"]["F@5%"] == {r["variant"]: r for r in rows}["base"]["F@5%"]
     assert float(lines[1].split(",")[1]) < 0.5          # its first step is short of 5 %
     assert all(rep["dns"][f"F@{s}"] in ("", "nan") for s in strains)
