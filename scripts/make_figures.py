@@ -284,7 +284,18 @@ def speed_error_figures():
     out = pp.plot_cost_error(table, strains, SE / "speed_error_60f_20pct_cost_error.png", "dns",
                              "the whole network (fe2 dns), 60 fibrils per averaging area")
     print(out.relative_to(REPO))
-    return [out]
+    # 500 fibrils per area: the rows completed so far (the reference: both samples at 10 %)
+    with open(SE / "speed_error_500f_partial_table.csv", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["variant"] == "dns" or r["status"] == "completed"]
+    table = [{"name": r["variant"], "cpu_s": num(r, "cpu_s"),
+              "F_err": [num(r, f"F_err@{p}%") for p in (10, 20)],
+              "F_spread": [num(r, f"F_spread@{p}%") for p in (10, 20)],
+              "phi_err": [float("nan")], "phi_spread": [float("nan")]} for r in rows]
+    out2 = pp.plot_cost_error(table, strains, SE / "speed_error_500f_partial_cost_error.png",
+                              "dns", "the whole network (fe2 dns), 500 fibrils per averaging "
+                              "area (20 %: its first sample only)")
+    print(out2.relative_to(REPO))
+    return [out, out2]
 
 
 # ---------------------------------------------------------------- scene 3
@@ -432,6 +443,7 @@ EXPECTED = [
     "case2/case2_3x5_size_rotation_force.png",
     "case2/case2_3x5_chord_energy.png",
     "speed_error/speed_error_60f_20pct_cost_error.png",
+    "speed_error/speed_error_500f_partial_cost_error.png",
     "case3/case3_11x11_three_samples_force.png",
     "case3/case3_normal_mesh_force.png",
     "case3/case3_3x3_realisation_size_force.png",
