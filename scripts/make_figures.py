@@ -265,32 +265,34 @@ def case2_chord_energy():
 
 
 # ---------------------------------------------------------------- speed against error
-def speed_error_figures():
-    from fe2_dolfinx.scenes import postprocess as pp
-    with open(SE / "speed_error_60f_20pct_table.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    strains = [0.1, 0.2]
+def _cost_error_table(csv_name, pcts, phi_key, keep=lambda r: True):
+    """The rows of a study's table.csv in docs/figures/speed_error as plot_cost_error takes them
+    (``phi_key``: the φ column's strain label, or None where the table has no φ yet)."""
+    with open(SE / csv_name, newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if keep(r)]
 
     def num(r, k):
         try:
             return float(r[k])
-        except (TypeError, ValueError):
+        except (KeyError, TypeError, ValueError):
             return float("nan")
-    table = [{"name": r["variant"], "cpu_s": num(r, "cpu_s"),
-              "F_err": [num(r, f"F_err@{p}%") for p in (10, 20)],
-              "F_spread": [num(r, f"F_spread@{p}%") for p in (10, 20)],
-              "phi_err": [num(r, "phi_err_deg@20%")],
-              "phi_spread": [num(r, "phi_spread_deg@20%")]} for r in rows]
+    return [{"name": r["variant"], "cpu_s": num(r, "cpu_s"),
+             "F_err": [num(r, f"F_err@{p}%") for p in pcts],
+             "F_spread": [num(r, f"F_spread@{p}%") for p in pcts],
+             "phi_err": [num(r, f"phi_err_deg@{phi_key}")],
+             "phi_spread": [num(r, f"phi_spread_deg@{phi_key}")]} for r in rows]
+
+
+def speed_error_figures():
+    from fe2_dolfinx.scenes import postprocess as pp
+    strains = [0.1, 0.2]
+    table = _cost_error_table("speed_error_60f_20pct_table.csv", (10, 20), "20%")
     out = pp.plot_cost_error(table, strains, SE / "speed_error_60f_20pct_cost_error.png", "dns",
                              "the whole network (fe2 dns), 60 fibrils per averaging area")
     print(out.relative_to(REPO))
     # 500 fibrils per area: the rows completed so far (the reference: both samples at 10 %)
-    with open(SE / "speed_error_500f_partial_table.csv", newline="") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["variant"] == "dns" or r["status"] == "completed"]
-    table = [{"name": r["variant"], "cpu_s": num(r, "cpu_s"),
-              "F_err": [num(r, f"F_err@{p}%") for p in (10, 20)],
-              "F_spread": [num(r, f"F_spread@{p}%") for p in (10, 20)],
-              "phi_err": [float("nan")], "phi_spread": [float("nan")]} for r in rows]
+    table = _cost_error_table("speed_error_500f_partial_table.csv", (10, 20), None,
+                              keep=lambda r: r["variant"] == "dns" or r["status"] == "completed")
     out2 = pp.plot_cost_error(table, strains, SE / "speed_error_500f_partial_cost_error.png",
                               "dns", "the whole network (fe2 dns), 500 fibrils per averaging "
                               "area (20 %: its first sample only)")
