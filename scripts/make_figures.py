@@ -1,7 +1,8 @@
 """Every figure of docs/ from the run records kept in docs/figures/ (``make figures``).
 
 Reads the CSV / JSON / NPZ records under ``docs/figures/`` and writes each PNG the docs show,
-named by what it shows, and the derived table ``case2/case2_mesh_6x10_vs_9x15.csv``. It
+named by what it shows, and the derived tables ``case2/case2_mesh_6x10_vs_9x15.csv`` and
+``speed_error/speed_error_500f_partial_rows.md`` (the 500-fibril table of docs/results.md). It
 starts no computation: the numbers are the records' own.
 
 Scene 1's figures and r² tables are analysed again from the studies' per-RVE records
@@ -265,9 +266,9 @@ def case2_chord_energy():
 
 
 # ---------------------------------------------------------------- speed against error
-def _cost_error_table(csv_name, pcts, phi_key, keep=lambda r: True):
+def _cost_error_table(csv_name, pcts, keep=lambda r: True):
     """The rows of a study's table.csv in docs/figures/speed_error as plot_cost_error takes them
-    (``phi_key``: the φ column's strain label, or None where the table has no φ yet)."""
+    (a strain whose φ column the table lacks reads as NaN)."""
     with open(SE / csv_name, newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if keep(r)]
 
@@ -279,24 +280,79 @@ def _cost_error_table(csv_name, pcts, phi_key, keep=lambda r: True):
     return [{"name": r["variant"], "cpu_s": num(r, "cpu_s"),
              "F_err": [num(r, f"F_err@{p}%") for p in pcts],
              "F_spread": [num(r, f"F_spread@{p}%") for p in pcts],
-             "phi_err": [num(r, f"phi_err_deg@{phi_key}")],
-             "phi_spread": [num(r, f"phi_spread_deg@{phi_key}")]} for r in rows]
+             "phi_err": [num(r, f"phi_err_deg@{p}%") for p in pcts],
+             "phi_spread": [num(r, f"phi_spread_deg@{p}%") for p in pcts]} for r in rows]
+
+
+# the condensed 500-fibril table of docs/results.md: variant -> the words the table uses
+SE500_NAMES = {
+    "base": "FE² base (3 × 5, one micromesh)", "mesh 6x10": "mesh 6 × 10",
+    "mesh 9x15": "mesh 9 × 15", "fibrils 130": "RVE of 130 fibrils (l = 0.0498 mm)",
+    "fibrils 270": "RVE of 270 fibrils (l = 0.0728 mm)",
+    "fibrils 850": "RVE of 850 fibrils (l = 0.1312 mm)",
+    "realisations": "realisations (4 micromesh seeds)", "load step x2": "load step × 2",
+    "load step x0.5": "load step × 0.5", "ensemble N=4": "micromesh ensemble N = 4",
+    "ensemble N=15": "micromesh ensemble N = 15", "ensemble N=4, 4 runs": "ensemble N = 4, 4 runs",
+    "ensemble N=15, 4 runs": "ensemble N = 15, 4 runs",
+    "fibrils 130, 4 runs": "RVE of 130 fibrils, 4 runs",
+    "fibrils 850, 4 runs": "RVE of 850 fibrils, 4 runs",
+    "ensemble N=60, 6x10": "ensemble N = 60 on 6 × 10 (one per element)"}
+
+
+def speed_error_500f_rows() -> str:
+    """The 500-fibril table of docs/results.md (markdown) from
+    ``speed_error/speed_error_500f_partial_table.csv``: the completed FE² rows, their CPU
+    seconds and micro iterations, the grip-force error (± the runs' spread) and the central
+    element's φ error (deg, ± spread) at 10 and 20 %. Written to
+    ``speed_error/speed_error_500f_partial_rows.md``; tests/test_figures.py checks that the
+    results report shows these very lines."""
+    with open(SE / "speed_error_500f_partial_table.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+
+    def cell(r, key, sd_key, scale, unit):
+        try:
+            e = float(r[key])
+        except (KeyError, ValueError):
+            return ""
+        if not np.isfinite(e):
+            return ""
+        out = f"{scale * e:+.1f}"
+        sd = float(r.get(sd_key) or "nan")
+        out += f" ± {scale * sd:.1f}" if np.isfinite(sd) else ""
+        return (out + unit).replace("-", "−")
+    lines = ["| run | runs | CPU s | micro its | force error at 10 % | at 20 % (sample 1) "
+             "| φ error at 10 % (deg) | at 20 % (sample 1) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        if r["variant"] == "dns" or r["status"] != "completed":
+            continue
+        its = format(int(r["micro_iterations"]), ",").replace(",", " ")
+        cells = [cell(r, f"F_err@{p}", f"F_spread@{p}", 100, " %") for p in ("10%", "20%")]
+        cells += [cell(r, f"phi_err_deg@{p}", f"phi_spread_deg@{p}", 1, "") for p in
+                  ("10%", "20%")]
+        lines.append(f"| {SE500_NAMES.get(r['variant'], r['variant'])} | {r['runs']} | "
+                     f"{float(r['cpu_s']):.1f} | {its} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (SE / "speed_error_500f_partial_rows.md").write_text(text)
+    print((SE / "speed_error_500f_partial_rows.md").relative_to(REPO))
+    return text
 
 
 def speed_error_figures():
     from fe2_dolfinx.scenes import postprocess as pp
     strains = [0.1, 0.2]
-    table = _cost_error_table("speed_error_60f_20pct_table.csv", (10, 20), "20%")
+    table = _cost_error_table("speed_error_60f_20pct_table.csv", (10, 20))
     out = pp.plot_cost_error(table, strains, SE / "speed_error_60f_20pct_cost_error.png", "dns",
                              "the whole network (fe2 dns), 60 fibrils per averaging area")
     print(out.relative_to(REPO))
     # 500 fibrils per area: the rows completed so far (the reference: both samples at 10 %)
-    table = _cost_error_table("speed_error_500f_partial_table.csv", (10, 20), None,
+    table = _cost_error_table("speed_error_500f_partial_table.csv", (10, 20),
                               keep=lambda r: r["variant"] == "dns" or r["status"] == "completed")
     out2 = pp.plot_cost_error(table, strains, SE / "speed_error_500f_partial_cost_error.png",
                               "dns", "the whole network (fe2 dns), 500 fibrils per averaging "
                               "area (20 %: its first sample only)")
     print(out2.relative_to(REPO))
+    speed_error_500f_rows()
     return [out, out2]
 
 

@@ -39,3 +39,18 @@ def test_records_the_script_reads_exist():
                  "speed_error/speed_error_60f_20pct_table.csv", "case3/ensemble_3x3_30f.csv"):
         assert (figures / name).is_file(), name
     assert "forces_11x11_550f_" in text
+
+
+def test_results_shows_the_500_fibril_table_of_its_record():
+    """docs/results.md's 500-fibril speed-error table is the one make_figures builds from the
+    study's record (speed_error_500f_partial_table.csv), line by line."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("make_figures", SCRIPT)
+    mf = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mf)
+    text = mf.speed_error_500f_rows()
+    results = (REPO / "docs" / "results.md").read_text()
+    lines = text.strip().splitlines()
+    assert len(lines) > 10
+    for line in lines:
+        assert line in results, line

@@ -410,8 +410,11 @@ def plot_bands(data: dict, ratios: dict, outdir) -> list:
 
 
 def plot_cost_error(table: list, strains, out, ref_name: str, ref_desc: str = ""):
-    """Log-log CPU seconds against |grip force error| at the largest strain each row reached
-    (error bar: the row's spread), one marker per row, the reference's cost as a line."""
+    """Log-log CPU seconds against |grip force error| and against |φ error| (central element),
+    each at the largest strain where the row and the reference both have it (error bar: the
+    row's spread), one marker per row, the reference's cost as a line. ``table``: the rows of
+    the study's table (dicts with name, cpu_s and per-strain lists F_err, F_spread, phi_err,
+    phi_spread, aligned with ``strains``)."""
     plt = _plt()
     fig, axs = plt.subplots(1, 2, figsize=(11.0, 4.6))
     ref = next((t for t in table if t["name"] == ref_name), None)
@@ -430,13 +433,17 @@ def plot_cost_error(table: list, strains, out, ref_name: str, ref_desc: str = ""
                         fmt="o", ms=4, capsize=2)
         axs[0].annotate(f"{t['name']} ({100 * strains[j]:g}%)", (t["cpu_s"], max(e, 1e-6)),
                         fontsize=6, xytext=(3, 2), textcoords="offset points")
-        pe, ps = t["phi_err"][-1], t["phi_spread"][-1]
-        if np.isfinite(pe):
+        perr = np.asarray(t["phi_err"], float)
+        k = np.flatnonzero(np.isfinite(perr))
+        if len(k):
+            k = k[-1]
+            pe, ps = perr[k], t["phi_spread"][k]
             axs[1].errorbar([t["cpu_s"]], [max(abs(pe), 1e-3)],
                             yerr=None if not np.isfinite(ps) else [[min(ps, 0.9 * max(abs(pe),
                                                                                   1e-3))], [ps]],
                             fmt="s", ms=4, capsize=2)
-            axs[1].annotate(t["name"], (t["cpu_s"], max(abs(pe), 1e-3)), fontsize=6,
+            axs[1].annotate(f"{t['name']} ({100 * strains[k]:g}%)",
+                            (t["cpu_s"], max(abs(pe), 1e-3)), fontsize=6,
                             xytext=(3, 2), textcoords="offset points")
     for a, lab in zip(axs, ("|grip force error| (relative)", "|φ error| (deg, central element)")):
         a.set_xscale("log")

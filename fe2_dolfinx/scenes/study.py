@@ -723,7 +723,8 @@ def _write_outputs(outdir: Path, study: Study, record: dict, rows: dict, strains
             "micro_iterations"]
     for p in pct:
         head += [f"F@{p}", f"F_err@{p}", f"F_spread@{p}"]
-    head += [f"phi@{pct[-1]}", f"phi_err_deg@{pct[-1]}", f"phi_spread_deg@{pct[-1]}"]
+    for p in pct:
+        head += [f"phi@{p}", f"phi_err_deg@{p}", f"phi_spread_deg@{p}"]
     with open(outdir / "table.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(head)
@@ -732,7 +733,8 @@ def _write_outputs(outdir: Path, study: Study, record: dict, rows: dict, strains
                    t["cost_ratio"], t["micro_iterations"]]
             for j in range(len(strains)):
                 row += [t["F"][j], t["F_err"][j], t["F_spread"][j]]
-            row += [t["phi"][-1], t["phi_err"][-1], t["phi_spread"][-1]]
+            for j in range(len(strains)):
+                row += [t["phi"][j], t["phi_err"][j], t["phi_spread"][j]]
             w.writerow(row)
     # markdown
     refdesc = ("the whole network of the sample (`fe2 dns`, %d sample%s)"
@@ -742,20 +744,22 @@ def _write_outputs(outdir: Path, study: Study, record: dict, rows: dict, strains
              + (f" with {' '.join(study.set)}" if study.set else "") + ".",
              f"Reference: {refdesc}. Errors: grip force relative to the reference's mean; "
              f"± the spread (standard deviation) of the row's runs relative to the "
-             f"reference; φ: the central element's extinction angle at {pct[-1]}, "
+             f"reference; φ: the central element's extinction angle, "
              f"difference in degrees (the reference's φ over the same element's box).", "",
              "| variant | runs | status | wall s | CPU s | CPU / ref | micro its | "
-             + " | ".join(f"F err @ {p}" for p in pct) + f" | φ err @ {pct[-1]} (deg) |",
-             "|---|---:|---|---:|---:|---:|---:|" + "---:|" * (len(pct) + 1)]
+             + " | ".join(f"F err @ {p}" for p in pct) + " | "
+             + " | ".join(f"φ err @ {p} (deg)" for p in pct) + " |",
+             "|---|---:|---|---:|---:|---:|---:|" + "---:|" * (2 * len(pct))]
     for t in table:
         cells = []
         for j in range(len(strains)):
             e, s = t["F_err"][j], t["F_spread"][j]
             cells.append("" if not np.isfinite(e) else
                          f"{100 * e:+.1f} %" + (f" ± {100 * s:.1f}" if np.isfinite(s) else ""))
-        pe, ps = t["phi_err"][-1], t["phi_spread"][-1]
-        cells.append("" if not np.isfinite(pe) else
-                     f"{pe:+.1f}" + (f" ± {ps:.1f}" if np.isfinite(ps) else ""))
+        for j in range(len(strains)):
+            pe, ps = t["phi_err"][j], t["phi_spread"][j]
+            cells.append("" if not np.isfinite(pe) else
+                         f"{pe:+.1f}" + (f" ± {ps:.1f}" if np.isfinite(ps) else ""))
         lines.append(f"| {t['name']} | {t['runs']} | {t['status']} | {_fmt(t['wall_s'], '.1f')} "
                      f"| {_fmt(t['cpu_s'], '.1f')} | {_fmt(t['cost_ratio'], '.3g')} | "
                      f"{t['micro_iterations']} | " + " | ".join(cells) + " |")

@@ -107,7 +107,8 @@ def test_quick_speed_error_study(tmp_path):
     assert [r["variant"] for r in rows] == ["dns"] + [v.name for v in q.variants]
     strains = ["5%", "10%"]
     for k in ["variant", "runs", "wall_s", "cpu_s", "cost_ratio", "micro_iterations"] + \
-            [f"F_err@{s}" for s in strains] + ["phi_err_deg@10%", "phi_spread_deg@10%"]:
+            [f"F_err@{s}" for s in strains] + \
+            [f"phi{k}@{s}" for s in strains for k in ("", "_err_deg", "_spread_deg")]:
         assert k in rows[0], k
     ref = rows[0]
     Fr = [float(ref[f"F@{s}"]) for s in strains]
@@ -123,8 +124,9 @@ def test_quick_speed_error_study(tmp_path):
             assert math.isfinite(F) and F > 0
             assert e == pytest.approx(F / fr - 1.0, rel=1e-9, abs=1e-12)
         if r["variant"] != "dns":
-            pe = float(r["phi_err_deg@10%"])
-            assert math.isfinite(pe) and -90 < pe <= 90
+            for s in strains:
+                pe = float(r[f"phi_err_deg@{s}"])
+                assert math.isfinite(pe) and -90 < pe <= 90, (s, pe)
         spread = r["F_spread@10%"]
         if int(r["runs"]) > 1:
             assert math.isfinite(float(spread)) and float(spread) > 0
