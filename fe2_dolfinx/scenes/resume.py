@@ -2,8 +2,8 @@
 
 A checkpoint (:mod:`fe2_dolfinx.macro.checkpoint`) stores the scene record it was written
 under; a resumed run must be of the same scene apart from what says how to get there, not
-where: the ``output`` and ``work`` tables, the load target and stops, and the method options
-:data:`METHOD_PARAMS`. A change of those is logged; another scene is refused. Models built
+where: the ``output``, ``work`` and ``solver`` tables, the load target and stops, and the
+method options :data:`METHOD_PARAMS` and :data:`METHOD_KEYS`. A change of those is logged; another scene is refused. Models built
 differently from the same input (the code changed, e.g. a new default) are only warned about.
 
 Not collective (every rank reaches the same verdict from the same inputs).
@@ -29,6 +29,11 @@ METHOD_PARAMS = ("solver",)
 #: key). ``physics.warm_start``: where each micro solve starts (the latest iterate's state or
 #: the committed one).
 METHOD_KEYS = (("physics", "warm_start"),)
+
+#: scene tables that as a whole only choose how the macro equilibrium is found: ``solver``
+#: (SNES and KSP types, tolerances, the stall rule; a committed step is converged to the
+#: tolerances it was taken with, recorded in its run's run.json)
+METHOD_TABLES = ("solver",)
 
 
 def check_resumed_scene(saved: dict, scene: dict, path, say: bool = True) -> None:
@@ -57,6 +62,16 @@ def check_resumed_scene(saved: dict, scene: dict, path, say: bool = True) -> Non
         if a != b and say:
             log.warning("resume: %s.%s = %r here, %r in the checkpoint (a method option: the "
                         "run goes on with it)", table, key, b, a)
+    for table in METHOD_TABLES:
+        a = (saved.get("input", {}) or {}).get(table) or {}
+        b = (scene.get("input", {}) or {}).get(table) or {}
+        if a != b and say:
+            changed = {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b))
+                       if a.get(k) != b.get(k)}
+            log.warning("resume: %s", ", ".join(f"{table}.{k} = {new!r} here, {old!r} in the "
+                                                f"checkpoint" for k, (old, new) in
+                                                changed.items())
+                        + " (a method option: the run goes on with it)")
     w_old = (saved.get("input", {}) or {}).get("work", {}) or {}
     w_new = (scene.get("input", {}) or {}).get("work", {}) or {}
     if w_old != w_new and say:
@@ -88,11 +103,13 @@ def method_changes(saved: dict, now: dict) -> list[str]:
 
 def scene_difference(saved: dict, now: dict) -> str:
     """'' if the scene inputs agree apart from output, work, load target and stops,
-    :data:`METHOD_PARAMS` and :data:`METHOD_KEYS`, else the first key."""
+    :data:`METHOD_PARAMS`, :data:`METHOD_KEYS` and :data:`METHOD_TABLES`, else the first key."""
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
         d.get("input", {}).pop("work", None)    # how the micro work is spent, not the physics
+        for table in METHOD_TABLES:
+            d.get("input", {}).pop(table, None)
         for name in ("target", "stops"):    # where the path ends or lands, not how it steps
             d.get("input", {}).get("load", {}).pop(name, None)
         for r in d.get("input", {}).get("regions", []) or []:
