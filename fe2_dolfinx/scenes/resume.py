@@ -2,8 +2,8 @@
 
 A checkpoint (:mod:`fe2_dolfinx.macro.checkpoint`) stores the scene record it was written
 under; a resumed run must be of the same scene apart from what says how to get there, not
-where: the ``output``, ``work`` and ``solver`` tables, the load target and stops, and the
-method options :data:`METHOD_PARAMS` and :data:`METHOD_KEYS`. A change of those is logged; another scene is refused. Models built
+where: the ``output``, ``work``, ``solver`` and ``load`` tables, and the method options
+:data:`METHOD_PARAMS` and :data:`METHOD_KEYS`. A change of those is logged; another scene is refused. Models built
 differently from the same input (the code changed, e.g. a new default) are only warned about.
 
 Not collective (every rank reaches the same verdict from the same inputs).
@@ -32,8 +32,10 @@ METHOD_KEYS = (("physics", "warm_start"),)
 
 #: scene tables that as a whole only choose how the macro equilibrium is found: ``solver``
 #: (SNES and KSP types, tolerances, the stall rule; a committed step is converged to the
-#: tolerances it was taken with, recorded in its run's run.json)
-METHOD_TABLES = ("solver",)
+#: tolerances it was taken with, recorded in its run's run.json) and ``load`` (how the path
+#: steps: increments, growth, cut-backs, predictor; and where it ends or lands: target,
+#: stops). The study's load-step rows (× 2, × 0.5) change the grip force by less than 1e-3.
+METHOD_TABLES = ("solver", "load")
 
 
 def check_resumed_scene(saved: dict, scene: dict, path, say: bool = True) -> None:
@@ -102,16 +104,14 @@ def method_changes(saved: dict, now: dict) -> list[str]:
 
 
 def scene_difference(saved: dict, now: dict) -> str:
-    """'' if the scene inputs agree apart from output, work, load target and stops,
-    :data:`METHOD_PARAMS`, :data:`METHOD_KEYS` and :data:`METHOD_TABLES`, else the first key."""
+    """'' if the scene inputs agree apart from output, work, :data:`METHOD_PARAMS`,
+    :data:`METHOD_KEYS` and :data:`METHOD_TABLES`, else the first key."""
     def strip(d):
         d = json.loads(json.dumps(d, default=_jsonable))
         d.get("input", {}).pop("output", None)
         d.get("input", {}).pop("work", None)    # how the micro work is spent, not the physics
         for table in METHOD_TABLES:
             d.get("input", {}).pop(table, None)
-        for name in ("target", "stops"):    # where the path ends or lands, not how it steps
-            d.get("input", {}).get("load", {}).pop(name, None)
         for r in d.get("input", {}).get("regions", []) or []:
             for name in METHOD_PARAMS:
                 (r.get("params") or {}).pop(name, None)

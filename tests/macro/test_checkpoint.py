@@ -121,8 +121,8 @@ def test_bad_resume_fails_before_any_work(tmp_out):
 
 
 def test_a_resume_may_change_the_micro_solver_but_not_the_physics(tmp_out, caplog):
-    """``params.solver``, ``physics.warm_start`` and the ``[solver]`` table (how an equilibrium
-    is found) may change on resume, said in the log; ``leave_saddles`` (which equilibrium is
+    """``params.solver``, ``physics.warm_start`` and the ``[solver]`` and ``[load]`` tables (how
+    an equilibrium is found, how the path steps) may change on resume, said in the log; ``leave_saddles`` (which equilibrium is
     committed) may not."""
     comm = MPI.COMM_WORLD
     run_scene(_scene(target=0.2), comm, tmp_out / "a")
@@ -130,6 +130,7 @@ def test_a_resume_may_change_the_micro_solver_but_not_the_physics(tmp_out, caplo
     other["regions"][0]["params"]["solver"] = "minimize"
     other.setdefault("physics", {})["warm_start"] = "committed"
     other.setdefault("solver", {})["stall_rtol"] = 1e-4
+    other["load"]["grow_below"] = 5
     other["load"]["target"] = 0.4
     with caplog.at_level("WARNING", logger="fe2_dolfinx.macro.checkpoint"):
         on = run_scene(parse_scene(other), comm, tmp_out / "b", resume=tmp_out / "a")
@@ -140,6 +141,7 @@ def test_a_resume_may_change_the_micro_solver_but_not_the_physics(tmp_out, caplo
         assert any("physics.warm_start = 'committed' here" in r.getMessage()
                    for r in caplog.records)
         assert any("solver.stall_rtol = 0.0001 here" in r.getMessage() for r in caplog.records)
+        assert any("load.grow_below = 5 here" in r.getMessage() for r in caplog.records)
     rec = json.loads((tmp_out / "b" / "run.json").read_text())
     assert rec["scene"]["input"]["regions"][0]["params"]["solver"] == "minimize"
     other["regions"][0]["params"]["leave_saddles"] = True
