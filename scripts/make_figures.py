@@ -234,13 +234,9 @@ def case2_models():
     ]
 
 
-def case2_chord_energy():
-    """The two rotation models on 3 × 5 to 50 %: grip force (log) and the central element's
-    extinction angle components."""
-    runs = [("energy", C2 / "forces_3x5_500f_energy.csv", C2 / "probe_3x5_500f_energy.csv",
-             "k", "-"),
-            ("chord (eq. 16)", C2 / "forces_3x5_500f_chord_maxiter300.csv",
-             C2 / "probe_3x5_500f_chord_maxiter300.csv", "C3", "--")]
+def _chord_energy_figure(runs, title, out):
+    """Grip force (log) and the central element's extinction angle components of the two
+    rotation models; ``runs``: (label, forces.csv, probe.csv, colour, line style)."""
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
     for label, fpath, ppath, c, ls in runs:
         e, F = forces(fpath, E2)
@@ -255,14 +251,30 @@ def case2_chord_energy():
     a1.set_ylabel("grip force (α units)")
     a1.grid(alpha=0.3, which="both")
     a1.legend(fontsize=8)
-    a1.set_title("scene 2, 3 × 5, 500 fibrils, K = 0.005: grip force", fontsize=10)
+    a1.set_title(f"{title}: grip force", fontsize=10)
     a2.axhline(0, color="0.5", lw=0.5)
     a2.set_ylim(-1.08, 1.08)
     a2.set_xlabel("grip strain (%)")
     a2.set_ylabel("extinction angle components (central element)")
     a2.legend(fontsize=7)
     a2.set_title("extinction angle", fontsize=10)
-    return [save(fig, C2 / "case2_3x5_chord_energy.png")]
+    return save(fig, out)
+
+
+def case2_chord_energy():
+    """The two rotation models: on 3 × 5 to 50 %, and at the paper's resolution (9 × 15, the
+    chord run as far as it got)."""
+    small = [("energy", C2 / "forces_3x5_500f_energy.csv", C2 / "probe_3x5_500f_energy.csv",
+              "k", "-"),
+             ("chord (eq. 16)", C2 / "forces_3x5_500f_chord_maxiter300.csv",
+              C2 / "probe_3x5_500f_chord_maxiter300.csv", "C3", "--")]
+    full = [("energy", RUN_9X15 / "forces.csv", RUN_9X15 / "snapshots" / "probe.csv", "k", "-"),
+            ("chord (eq. 16)", C2 / "forces_9x15_500f_chord.csv",
+             C2 / "probe_9x15_500f_chord.csv", "C3", "--")]
+    return [_chord_energy_figure(small, "scene 2, 3 × 5, 500 fibrils, K = 0.005",
+                                 C2 / "case2_3x5_chord_energy.png"),
+            _chord_energy_figure(full, "scene 2, 9 × 15, 500 fibrils, K = 0.005",
+                                 C2 / "case2_9x15_chord_energy.png")]
 
 
 # ---------------------------------------------------------------- speed against error
@@ -502,6 +514,7 @@ EXPECTED = [
     "case2/case2_9x15_network_vs_affine_force.png",
     "case2/case2_3x5_size_rotation_force.png",
     "case2/case2_3x5_chord_energy.png",
+    "case2/case2_9x15_chord_energy.png",
     "speed_error/speed_error_60f_20pct_cost_error.png",
     "speed_error/speed_error_500f_partial_cost_error.png",
     "case3/case3_11x11_three_samples_force.png",
