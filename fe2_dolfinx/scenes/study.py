@@ -509,8 +509,10 @@ def _cell_probe_name(div) -> str:
 # ------------------------------------------------------------------ the speed-error study
 def _cost_so_far(folder: Path, spec: dict | None = None) -> dict | None:
     """The cost record of a run already in ``folder`` (completed: its ``cost.json``; running
-    or stopped: the seconds its run record has so far), or None where there is no run, or
-    where its ``spec.json`` is not ``spec`` (a run of an earlier definition of the variant)."""
+    or stopped: the seconds its run record has so far, which hold every kept step of every
+    part, where a ``cost.json`` can be of an earlier part whose driver was stopped with it), or
+    None where there is no run, or where its ``spec.json`` is not ``spec`` (a run of an
+    earlier definition of the variant)."""
     if spec is not None:
         try:
             old = json.loads(_spec_file(folder).read_text())
@@ -521,15 +523,19 @@ def _cost_so_far(folder: Path, spec: dict | None = None) -> dict | None:
                         "of its variant?): left out", folder)
             return None
     try:
-        return {**json.loads((folder / "cost.json").read_text()), "reused": True}
+        cost = {**json.loads((folder / "cost.json").read_text()), "reused": True}
     except (OSError, json.JSONDecodeError):
-        pass
+        cost = None
     try:
         rec = json.loads((folder / "run.json").read_text())
     except (OSError, json.JSONDecodeError):
-        return None
-    return {"wall_s": float(rec.get("wall_s", np.nan)), "cpu_s": float(rec.get("cpu_s", np.nan)),
-            "returncode": None, "reused": True, "partial": True}
+        return cost
+    if rec.get("status") == "completed" and cost is not None:
+        return cost
+    kept = {"wall_s": float(rec.get("wall_s", np.nan)), "cpu_s": float(rec.get("cpu_s", np.nan))}
+    if cost is not None and not kept["cpu_s"] > float(cost.get("cpu_s", np.nan)):
+        return cost
+    return {**(cost or {"returncode": None}), **kept, "reused": True, "partial": True}
 
 
 def run_speed_error(study: Study, outdir=None, only=None, report: bool = False) -> dict:

@@ -259,3 +259,26 @@ def test_reference_spec_does_not_depend_on_only(tmp_path, monkeypatch):
     assert a["kind"] == "dns" and fa == fb == fc
     assert a == b == c
     assert {"mesh_3x5", "mesh_6x10", "mesh_9x15"} <= set(a["probes"])
+
+
+def test_cost_of_a_stopped_run_is_its_kept_steps(tmp_path):
+    """A stopped run resumed in parts: its run record holds the seconds of every kept step,
+    where cost.json can be of an earlier part (its driver stopped with it); a completed run's
+    cost.json is its cost; a run of another spec is left out."""
+    from fe2_dolfinx.scenes.study import _cost_so_far, _spec_file
+    spec = {"kind": "dns", "raw": {"a": 1}}
+    _spec_file(tmp_path).write_text(json.dumps(spec))
+    (tmp_path / "cost.json").write_text(json.dumps({"wall_s": 10.0, "cpu_s": 9.0,
+                                                    "returncode": -15}))
+    (tmp_path / "run.json").write_text(json.dumps({"status": "running", "wall_s": 40.0,
+                                                   "cpu_s": 30.0}))
+    c = _cost_so_far(tmp_path, spec)
+    assert (c["wall_s"], c["cpu_s"], c["partial"]) == (40.0, 30.0, True)
+    (tmp_path / "run.json").write_text(json.dumps({"status": "completed", "wall_s": 40.0,
+                                                   "cpu_s": 30.0}))
+    assert _cost_so_far(tmp_path, spec)["cpu_s"] == 9.0
+    (tmp_path / "cost.json").unlink()
+    (tmp_path / "run.json").write_text(json.dumps({"status": "running", "wall_s": 4.0,
+                                                   "cpu_s": 3.0}))
+    assert _cost_so_far(tmp_path, spec)["cpu_s"] == 3.0
+    assert _cost_so_far(tmp_path, {"kind": "dns", "raw": {"a": 2}}) is None
