@@ -22,8 +22,10 @@ __all__ = ["METHOD_PARAMS", "check_resumed_scene", "scene_difference", "method_c
 #: region parameters that choose how an equilibrium is found, not which one the scene asks
 #: for; a resumed run may change them (said in the log, recorded in its run.json). ``solver``:
 #: the first micro solve (newton | minimize). Replayed at the paper's size (scene 2, 9 x 15,
-#: 20 points of the first sweep at 27.25 %) both solvers give P equal to 5e-11.
-METHOD_PARAMS = ("solver",)
+#: 20 points of the first sweep at 27.25 %) both solvers give P equal to 5e-11. ``newton``:
+#: the micro solvers' tolerances and iteration budgets (the chord model's 9 x 15 run needed
+#: more than 300 stabilised iterations at one point from 37.9 % on: 2488, stable).
+METHOD_PARAMS = ("solver", "newton")
 
 #: scene keys outside the regions that also only choose how equilibria are found: (table,
 #: key). ``physics.warm_start``: where each micro solve starts (the latest iterate's state or

@@ -128,6 +128,7 @@ def test_a_resume_may_change_the_micro_solver_but_not_the_physics(tmp_out, caplo
     run_scene(_scene(target=0.2), comm, tmp_out / "a")
     other = copy.deepcopy(SCENE)
     other["regions"][0]["params"]["solver"] = "minimize"
+    other["regions"][0]["params"]["newton"] = {"max_iter_stabilized": 500}
     other.setdefault("physics", {})["warm_start"] = "committed"
     other.setdefault("solver", {})["stall_rtol"] = 1e-4
     other["load"]["grow_below"] = 5
@@ -137,6 +138,8 @@ def test_a_resume_may_change_the_micro_solver_but_not_the_physics(tmp_out, caplo
     assert on.records and on.records[-1].load == pytest.approx(0.4)
     if comm.rank == 0:
         assert any("params.solver = 'minimize' here, None in the checkpoint" in r.getMessage()
+                   for r in caplog.records)
+        assert any("params.newton = {'max_iter_stabilized': 500} here" in r.getMessage()
                    for r in caplog.records)
         assert any("physics.warm_start = 'committed' here" in r.getMessage()
                    for r in caplog.records)
