@@ -409,6 +409,23 @@ def plot_bands(data: dict, ratios: dict, outdir) -> list:
     return outs
 
 
+def _mark_last(ax, t, errs, spreads, strains, floor: float, fmt: str) -> bool:
+    """One marker of :func:`plot_cost_error`: row ``t``'s |error| at the largest strain where
+    ``errs`` is finite (at least ``floor``, for the log axis), its spread as the error bar,
+    labelled with the row's name and that strain. False (nothing drawn) where none is."""
+    err = np.asarray(errs, float)
+    j = np.flatnonzero(np.isfinite(err))
+    if not len(j):
+        return False
+    j = j[-1]
+    e, s = max(abs(err[j]), floor), spreads[j]
+    ax.errorbar([t["cpu_s"]], [e], yerr=None if not np.isfinite(s) else [[min(s, 0.9 * e)], [s]],
+                fmt=fmt, ms=4, capsize=2)
+    ax.annotate(f"{t['name']} ({100 * strains[j]:g}%)", (t["cpu_s"], e), fontsize=6,
+                xytext=(3, 2), textcoords="offset points")
+    return True
+
+
 def plot_cost_error(table: list, strains, out, ref_name: str, ref_desc: str = ""):
     """Log-log CPU seconds against |grip force error| and against |φ error| (central element),
     each at the largest strain where the row and the reference both have it (error bar: the
@@ -421,30 +438,11 @@ def plot_cost_error(table: list, strains, out, ref_name: str, ref_desc: str = ""
     for t in table:
         if t["name"] == ref_name:
             continue
-        err = np.asarray(t["F_err"], float)
-        j = np.flatnonzero(np.isfinite(err))
-        if not len(j) or not np.isfinite(t["cpu_s"]) or t["cpu_s"] <= 0:
+        if not np.isfinite(t["cpu_s"]) or t["cpu_s"] <= 0:
             continue
-        j = j[-1]
-        e, s = abs(err[j]), t["F_spread"][j]
-        axs[0].errorbar([t["cpu_s"]], [max(e, 1e-6)],
-                        yerr=None if not np.isfinite(s) else [[min(s, 0.9 * max(e, 1e-6))],
-                                                              [s]],
-                        fmt="o", ms=4, capsize=2)
-        axs[0].annotate(f"{t['name']} ({100 * strains[j]:g}%)", (t["cpu_s"], max(e, 1e-6)),
-                        fontsize=6, xytext=(3, 2), textcoords="offset points")
-        perr = np.asarray(t["phi_err"], float)
-        k = np.flatnonzero(np.isfinite(perr))
-        if len(k):
-            k = k[-1]
-            pe, ps = perr[k], t["phi_spread"][k]
-            axs[1].errorbar([t["cpu_s"]], [max(abs(pe), 1e-3)],
-                            yerr=None if not np.isfinite(ps) else [[min(ps, 0.9 * max(abs(pe),
-                                                                                  1e-3))], [ps]],
-                            fmt="s", ms=4, capsize=2)
-            axs[1].annotate(f"{t['name']} ({100 * strains[k]:g}%)",
-                            (t["cpu_s"], max(abs(pe), 1e-3)), fontsize=6,
-                            xytext=(3, 2), textcoords="offset points")
+        if not _mark_last(axs[0], t, t["F_err"], t["F_spread"], strains, 1e-6, "o"):
+            continue
+        _mark_last(axs[1], t, t["phi_err"], t["phi_spread"], strains, 1e-3, "s")
     for a, lab in zip(axs, ("|grip force error| (relative)", "|φ error| (deg, central element)")):
         a.set_xscale("log")
         a.set_yscale("log")

@@ -3,8 +3,9 @@
 A checkpoint (:mod:`fe2_dolfinx.macro.checkpoint`) stores the scene record it was written
 under; a resumed run must be of the same scene apart from what says how to get there, not
 where: the ``output``, ``work``, ``solver`` and ``load`` tables, and the method options
-:data:`METHOD_PARAMS` and :data:`METHOD_KEYS`. A change of those is logged; another scene is refused. Models built
-differently from the same input (the code changed, e.g. a new default) are only warned about.
+:data:`METHOD_PARAMS` and :data:`METHOD_KEYS`. A change of those is logged; another scene is
+refused. Models built differently from the same input (the code changed, e.g. a new default)
+are only warned about.
 
 Not collective (every rank reaches the same verdict from the same inputs).
 """
