@@ -683,6 +683,14 @@ class NewtonOptions:
             3e-2 from the converged state (64 points) the energy descent took 134 / 374 / 1099
             iterations against 134 / 373 / 1114 without the rule, P within 2e-13 / 2e-10 /
             1.2e-9.
+        kink_out: the stabilised Newton's kink limit also on crossings out of the barrier
+            (False: into the barrier only, as the energy descent). The limit both ways made
+            the iterates of chord-model points whose equilibrium lies at the kink chatter
+            across it: every step shortened to 1e-7-3e-4 of its length, one pair landing on
+            either side in turn (scene 2 at the paper's resolution: at the top free edge,
+            37.9 % strain, 2488 iterations; inside, 38.7 %, the iteration cap after 27 029
+            with the sub-steps); with the inward limit alone they converge in 67 and 26
+            iterations (their replays, ``docs/theory.md`` §2).
     """
 
     rtol: float = 1e-9
@@ -700,6 +708,7 @@ class NewtonOptions:
     max_gap_closure: float = 0.5
     nonmonotone: float = 10.0
     kink_landing: float = 1e-6
+    kink_out: bool = False
 
 
 @dataclass
@@ -1294,7 +1303,8 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
                       np.array2string(mu[active], precision=1))
         its[active] += 1
         sc = mech.step_scale(xf[active], dx, opts, thr[active],
-                             kink="both" if accept == "residual" else False)
+                             kink=(("both" if opts.kink_out else "in")
+                                   if accept == "residual" else False))
         kp = np.flatnonzero(kinked[active]) if accept == "energy" else []
         if len(kp):     # the energy descent: the kink limit once a step was not taken in full
             sc[kp] = mech.step_scale(xf[active[kp]], dx[kp], opts, thr[active[kp]], kink="in")

@@ -470,7 +470,8 @@ def _newton_options(newton):
     out = {}
     for k, v in newton.items():
         lo, hi, lo_open = _NEWTON_RANGES.get(k, (0.0, float("inf"), False))
-        out[k] = (_p.integer(f"newton.{k}", v, lo, hi) if kinds[k] is int
+        out[k] = (_p.flag(f"newton.{k}", v) if kinds[k] is bool
+                  else _p.integer(f"newton.{k}", v, lo, hi) if kinds[k] is int
                   else _p.real(f"newton.{k}", v, lo, hi, lo_open=lo_open))
     return NewtonOptions(**out)
 

@@ -187,15 +187,31 @@ def test_hard_case_strong_compression_energy_model_passes_folds(solver):
     assert all(-m.law.alpha * nb / m.averaging_length <= r.P[0, 0, 0] <= 1e-9 for r in rs)
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: beyond ~6 % uniaxial compression "
-                   "the chord model (no energy, so no minimisation fall-back) stalls on buckled "
-                   "100-fibril networks")
-def test_hard_case_strong_compression_chord_known_limitation():
+def _compression_chord(**newton):
+    import dataclasses
     net = generated(100, seed=8)
     m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation="chord", max_substeps=1)
-    rs = _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
+    m.newton = dataclasses.replace(m.newton, **newton)
+    return _path(m, [np.diag([1 - e, 1.0]) for e in np.linspace(0.03, 0.3, 10)])
+
+
+def test_hard_case_strong_compression_chord():
+    """The chord model (no energy, no minimisation fall-back) through 30 % uniaxial compression
+    of a buckled 100-fibril network, without sub-steps: every step converges to a stable state
+    (with the kink limit into the crossing barrier only; see the next test)."""
+    rs = _compression_chord()
     _assert_reported(rs)
-    assert all(r.converged.all() for r in rs)
+    assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
+    assert all(r.stable.all() for r in rs)
+
+
+def test_hard_case_strong_compression_chord_kink_limit_both_ways_stalls():
+    """The same path with the kink limit on crossings out of the barrier as well
+    (``kink_out = True``, the stabilised Newton's rule before): it stalls beyond ~6 %, the
+    iteration cap."""
+    rs = _compression_chord(kink_out=True)
+    _assert_reported(rs)
+    assert not all(r.converged.all() for r in rs)
 
 
 @pytest.mark.parametrize("rotation", ["chord", "energy"])
@@ -348,3 +364,39 @@ def test_chord_model_converges_beside_a_fibril_far_up_the_law():
     _, _, resp = run_replay(_STIFF_REPLAY)
     assert bool(resp.converged[0]) and bool(resp.stable[0])
     assert int(resp.iterations[0]) < 100
+
+
+_CHATTER_REPLAYS = [Path(__file__).parent / "data" / f for f in
+                    ("scene2_chord_kink_chatter.npz", "scene2_chord_kink_chatter_edge.npz")]
+
+
+def _chatter(path, **newton):
+    import dataclasses
+
+    from fe2_dolfinx.micro.protocol import Kinematics
+    from fe2_dolfinx.micro.replay import load_replay
+    from fe2_dolfinx.micro.registry import create_model
+    rec = load_replay(path)
+    model = create_model(rec["spec"]["name"], **rec["spec"]["params"])
+    model.newton = dataclasses.replace(model.newton, **newton)
+    model.max_substeps = 1
+    H = None if rec["H"] is None else rec["H"][None]
+    return model.evaluate(Kinematics(rec["F"][None], H), rec["state"], Want(tangent=True))
+
+
+@pytest.mark.parametrize("path", _CHATTER_REPLAYS, ids=lambda p: p.stem)
+def test_chord_model_converges_where_the_kink_limit_both_ways_chattered(path):
+    """Two points of scene 2 at the paper's resolution with the chord model (500 fibrils;
+    38.7 % strain inside the strip, and 37.9 % at the top free edge; replay files written by
+    the run), each with an angular pair whose equilibrium lies at the kink of the crossing
+    barrier's moment. With the kink limit into the barrier only (the default) the stabilised
+    Newton converges, stable, in a few tens of iterations; with the limit both ways
+    (``kink_out = True``) every step was shortened to 1e-7-3e-4 of its length, the pair
+    landing on either side in turn, and both solves (from the predictor's start and from the
+    mapped one) reach the iteration cap."""
+    resp = _chatter(path, max_iter_stabilized=300)
+    assert bool(resp.converged[0]) and bool(resp.stable[0])
+    assert int(resp.iterations[0]) < 100
+    both = _chatter(path, max_iter_stabilized=300, kink_out=True)
+    assert not bool(both.converged[0])
+    assert int(both.iterations[0]) == 2 * 300

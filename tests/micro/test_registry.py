@@ -208,3 +208,12 @@ def test_fibril_density_and_averaging_length_together_is_an_error_naming_both():
                               fibril_density=250.0)
     with pytest.raises(InputError, match=r"fibril_density"):
         registry.create_model("network", generate=_GEN, fibril_density=-1.0)
+
+
+def test_newton_options_flag_is_a_bool():
+    """``newton.kink_out`` is a flag: true or false, anything else an error naming it."""
+    m = registry.create_model("network", generate=_GEN, newton={"kink_out": True})
+    assert m.newton.kink_out is True
+    assert registry.create_model("network", generate=_GEN).newton.kink_out is False
+    with pytest.raises(InputError, match=r"newton.kink_out: expected true or false, got 'no'"):
+        registry.create_model("network", generate=_GEN, newton={"kink_out": "no"})

@@ -260,8 +260,8 @@ def _scene1_chord_270():
 
 def test_chord_model_converges_with_a_short_segment_in_the_barrier():
     """The stabilised solver (default: the barrier-kink step limit) takes the chord model's
-    first 3 % step in one evaluation, to a stable state (the solver without the limit fails
-    there: ``test_chord_model_without_the_kink_limit_fails_there``)."""
+    first 3 % step in one evaluation, to a stable state (without the limit it takes several
+    times the iterations: ``test_chord_model_without_the_kink_limit_takes_longer``)."""
     make = _scene1_chord_270()
     rve = make()
     assert np.min(rve.topo.L0) < 1e-4
@@ -271,14 +271,17 @@ def test_chord_model_converges_with_a_short_segment_in_the_barrier():
     assert r.iterations[0] < 600
 
 
-@pytest.mark.slow
-def test_chord_model_without_the_kink_limit_fails_there():
-    """The same step with ``kink_landing = 0`` (the solver as it was): the iterates bounce
-    across the kink of the barrier moment on the short segment and the residual stalls."""
+def test_chord_model_without_the_kink_limit_takes_longer():
+    """The same step with ``kink_landing = 0`` (no kink limit): the iterates bounce across the
+    kink of the barrier moment on the short segment; the solve gets there only after several
+    times the iterations (797 against 115, measured), by the fall-backs."""
     import dataclasses
     make = _scene1_chord_270()
-    rve = make()
-    rve.newton = dataclasses.replace(rve.newton, kink_landing=0.0)
-    r = rve.evaluate(Kinematics(np.diag([1.03, 1.0])[None]), rve.initial_state(1),
-                     Want(tangent=True))
-    assert not r.converged[0]
+    its = []
+    for landing in (NewtonOptions().kink_landing, 0.0):
+        rve = make()
+        rve.newton = dataclasses.replace(rve.newton, kink_landing=landing)
+        r = rve.evaluate(Kinematics(np.diag([1.03, 1.0])[None]), rve.initial_state(1),
+                         Want(tangent=True))
+        its.append(int(r.iterations[0]))
+    assert its[1] > 3 * its[0], its
