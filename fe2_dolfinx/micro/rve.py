@@ -448,7 +448,8 @@ class NetworkRVE:
         state plus the first-order predictor (eq. 30-31), limited to twice the largest boundary
         move (a floppy network's sensitivities can be huge). Without predictor (or without
         sensitivities), the committed configuration mapped by the incremental homogeneous
-        deformation ``F F_old⁻¹`` (keeps short segments from being flipped by the boundary)."""
+        deformation ``F F_old⁻¹`` plus the increment of the bilinear mode ``H − H_old`` (keeps
+        short segments from being flipped by the boundary)."""
         topo = self.topo
         Fi, Hi = F[idx], None if H is None else H[idx]
         x = self._positions(Fi, Hi, self.network.nodes - CENTER)
@@ -456,7 +457,15 @@ class NetworkRVE:
         Fo = np.eye(2) + state["theta"][idx][:, :4].reshape(-1, 2, 2)
         inc = np.einsum("pij,pjk->pik", Fi, _inv2(Fo))
         xo = state["x"][idx].reshape(len(idx), -1, 2)
-        xf = (CENTER + np.einsum("pij,pbj->pbi", inc, xo - CENTER)).reshape(len(idx), -1)
+        xm = CENTER + np.einsum("pij,pbj->pbi", inc, xo - CENTER)
+        if H is not None:
+            # the bilinear mode's increment as the boundary takes it: without it a free node
+            # next to the boundary, on a short segment, was carried past its neighbour (the
+            # chord model at scene 2's corners: the mapped start invalid from 10 % of the
+            # increment on, valid to 25 % with it)
+            dH = Hi - state["theta"][idx][:, 4:].reshape(-1, 2, 2, 2)
+            xm += self._positions(np.zeros_like(Fi), dH, self.Y_f) - CENTER
+        xf = xm.reshape(len(idx), -1)
         if not predictor:
             x[:, topo.fnodes] = xf.reshape(len(xf), -1, 2)
             return x

@@ -1,4 +1,6 @@
 """Network RVE through the micro-model protocol: conformance, Q, determinism, warm starts."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -8,7 +10,7 @@ from fe2_dolfinx.micro.laws import AngularSpring
 from fe2_dolfinx.micro.network import load_network
 from fe2_dolfinx.micro.protocol import Kinematics, Want
 from fe2_dolfinx.micro.registry import create_model
-from fe2_dolfinx.micro.rve import NetworkRVE
+from fe2_dolfinx.micro.rve import CENTER, NetworkRVE
 
 from _networks import generated
 
@@ -285,3 +287,32 @@ def test_chord_model_without_the_kink_limit_takes_longer():
                          Want(tangent=True))
         its.append(int(r.iterations[0]))
     assert its[1] > 3 * its[0], its
+
+
+_CORNER_REPLAY = Path(__file__).parent / "data" / "scene2_chord_corner_start.npz"
+
+
+def test_mapped_start_takes_the_bilinear_increment():
+    """A point of scene 2 at the paper's resolution next to the clamp's top corner (chord
+    model, 500 fibrils, X = (0.26, 4.93) mm, 14.75 % strain; its replay file). The mapped start
+    (the committed configuration carried by ``F F_old⁻¹``) moves the free nodes as the boundary
+    moves only with the bilinear mode's increment ``H − H_old`` added: without it a free node on a
+    short segment next to the boundary passed its neighbour from 10 % of the increment on (NaN
+    forces, no solve can start there), and every continuation sub-step failed. With it the
+    start is valid at a quarter of the increment, and the point converges, stable."""
+    from fe2_dolfinx.micro.replay import load_replay, run_replay
+    rec = load_replay(_CORNER_REPLAY)
+    model, _, resp = run_replay(_CORNER_REPLAY)
+    st = rec["state"]
+    th1 = np.concatenate([(rec["F"] - np.eye(2)).ravel(), rec["H"].ravel()])[None]
+    thj = st["theta"] + 0.25 * (th1 - st["theta"])
+    Fj = np.eye(2) + thj[:, :4].reshape(-1, 2, 2)
+    Hj = thj[:, 4:].reshape(-1, 2, 2, 2)
+    x = model._initial_guess(Fj, Hj, thj, st, np.arange(1), predictor=False)
+    assert model._valid_start(x, model._caps(Fj)[0], model.state_angles(st))[0]
+    # the boundary alone moved by the bilinear increment: without it the start is invalid
+    x_F = x.copy()
+    dH = Hj - st["theta"][:, 4:].reshape(-1, 2, 2, 2)
+    x_F[:, model.topo.fnodes] -= model._positions(np.zeros_like(Fj), dH, model.Y_f) - CENTER
+    assert not model._valid_start(x_F, model._caps(Fj)[0], model.state_angles(st))[0]
+    assert bool(resp.converged[0]) and bool(resp.stable[0])
