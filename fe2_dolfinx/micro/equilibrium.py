@@ -618,10 +618,14 @@ class NewtonOptions:
             model's solver) iterations per call in :class:`~.rve.NetworkRVE`. On scene 2's
             load path (3 × 5, 500 fibrils, chord model) a point next to the pulled grip at the
             bottom free edge reached a cap of 100 at a scaled residual of 2e-2 at 16.7 %
-            strain, at every trial of the macro step; with 300 the run completes to 50 %
-            (``docs/results.md``). The chord model has no energy to descend, so no
-            cheaper fall-back exists for it: a failure costs the sub-stepped continuation
-            and, after it, a macro cut-back.
+            strain, at every trial of the macro step; with 300 the run completes to 50 %.
+            At the paper's resolution (9 × 15) points next to the grips at 19 % need 347-442
+            iterations: with 300 each solve stopped at the cap, the fall-backs (a second
+            solve, then continuation) took 2931 and the point failed, at every line-search
+            trial of the macro step; with 1000 they converge in those 347-442 (their
+            replays). The chord model has no energy to descend, so no cheaper fall-back
+            exists for it: a failure costs the sub-stepped continuation and, after it, a
+            macro cut-back.
         max_step: largest nodal move per Newton step in RVE units (step is scaled down).
         max_rotation: largest segment rotation per Newton step (rad, linearised).
         max_dstretch: largest change of a segment stretch per Newton step.
@@ -696,7 +700,7 @@ class NewtonOptions:
     rtol: float = 1e-9
     rtol_start: float = 1e-12
     max_iter: int = 100
-    max_iter_stabilized: int = 300
+    max_iter_stabilized: int = 1000
     max_step: float = 0.05
     max_rotation: float = 0.3
     max_dstretch: float = 0.2

@@ -198,8 +198,9 @@ def _compression_chord(**newton):
 def test_hard_case_strong_compression_chord():
     """The chord model (no energy, no minimisation fall-back) through 30 % uniaxial compression
     of a buckled 100-fibril network, without sub-steps: every step converges to a stable state
-    (with the kink limit into the crossing barrier only; see the next test)."""
-    rs = _compression_chord()
+    (with the kink limit into the crossing barrier only, within 300 iterations per solve;
+    see the next test)."""
+    rs = _compression_chord(max_iter_stabilized=300)
     _assert_reported(rs)
     assert all(r.converged.all() for r in rs), [int(r.iterations[0]) for r in rs]
     assert all(r.stable.all() for r in rs)
@@ -207,9 +208,9 @@ def test_hard_case_strong_compression_chord():
 
 def test_hard_case_strong_compression_chord_kink_limit_both_ways_stalls():
     """The same path with the kink limit on crossings out of the barrier as well
-    (``kink_out = True``, the stabilised Newton's rule before): it stalls beyond ~6 %, the
-    iteration cap."""
-    rs = _compression_chord(kink_out=True)
+    (``kink_out = True``, the stabilised Newton's rule before) and the same 300 iterations
+    per solve: it stalls beyond ~6 % at the iteration cap."""
+    rs = _compression_chord(kink_out=True, max_iter_stabilized=300)
     _assert_reported(rs)
     assert not all(r.converged.all() for r in rs)
 
