@@ -229,7 +229,7 @@ def case2_models():
                C2 / "case2_3x5_size_rotation_force.png",
                [(C2 / "forces_3x5_500f_energy.csv", E2, "500 fibrils, energy", "k-o", {}),
                 (C2 / "forces_3x5_850f_energy.csv", E2, "850 fibrils, energy", "C0-s", {}),
-                (C2 / "forces_3x5_500f_chord_maxiter300.csv", E2, "500 fibrils, chord (eq. 16)",
+                (C2 / "forces_3x5_500f_chord.csv", E2, "500 fibrils, chord (eq. 16)",
                  "C3--^", {})]),
     ]
 
@@ -266,8 +266,8 @@ def case2_chord_energy():
     chord run as far as it got)."""
     small = [("energy", C2 / "forces_3x5_500f_energy.csv", C2 / "probe_3x5_500f_energy.csv",
               "k", "-"),
-             ("chord (eq. 16)", C2 / "forces_3x5_500f_chord_maxiter300.csv",
-              C2 / "probe_3x5_500f_chord_maxiter300.csv", "C3", "--")]
+             ("chord (eq. 16)", C2 / "forces_3x5_500f_chord.csv",
+              C2 / "probe_3x5_500f_chord.csv", "C3", "--")]
     full = [("energy", RUN_9X15 / "forces.csv", RUN_9X15 / "snapshots" / "probe.csv", "k", "-"),
             ("chord (eq. 16)", C2 / "forces_9x15_500f_chord.csv",
              C2 / "probe_9x15_500f_chord.csv", "C3", "--")]
