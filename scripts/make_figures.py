@@ -262,8 +262,7 @@ def _chord_energy_figure(runs, title, out):
 
 
 def case2_chord_energy():
-    """The two rotation models: on 3 × 5 to 50 %, and at the paper's resolution (9 × 15, the
-    chord run as far as it got)."""
+    """The two rotation models to 50 %: on 3 × 5, and at the paper's resolution (9 × 15)."""
     small = [("energy", C2 / "forces_3x5_500f_energy.csv", C2 / "probe_3x5_500f_energy.csv",
               "k", "-"),
              ("chord (eq. 16)", C2 / "forces_3x5_500f_chord.csv",
