@@ -599,6 +599,9 @@ def main(argv=None) -> int:
     if not argv:
         print(__doc__)
         return 2
+    if argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
     if argv[0] == "--compare":
         rest = argv[1:]
         opt = {}
@@ -631,6 +634,11 @@ def main(argv=None) -> int:
         if out is not None:
             Path(out).write_text(json.dumps(cmp, indent=1))
         return 0
+    for d in argv:
+        if not (Path(d) / "forces.csv").is_file():
+            print(f"{d!r}: not a run folder (no forces.csv); expected run folders, or "
+                  f"--compare RUN_A RUN_B [--out FILE] [--strains LIST]", file=sys.stderr)
+            return 2
     for d in argv:
         for p in postprocess_run(d, all_snapshots=True):
             print(p)

@@ -96,3 +96,15 @@ def test_compare_command_line(tmp_path, capsys):
     assert "--strains: expected comma-separated strains" in capsys.readouterr().err
     assert main(["--compare", str(tmp_path / "a"), str(tmp_path / "nope")]) == 2
     assert "is not a run folder" in capsys.readouterr().err
+
+
+def test_cli_help_and_a_missing_run_folder(tmp_path, capsys):
+    """``--help`` prints the usage (exit 0); a folder without forces.csv is named as not a run
+    folder (exit 2), before anything is drawn."""
+    from fe2_dolfinx.scenes.postprocess import main
+    assert main(["--help"]) == 0
+    assert "--compare" in capsys.readouterr().out
+    missing = tmp_path / "no_run"
+    assert main([str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert "no_run" in err and "not a run folder (no forces.csv)" in err
