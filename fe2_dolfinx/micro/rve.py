@@ -320,14 +320,19 @@ class NetworkRVE:
 
     def _positions(self, F, H, Yp):
         """Affine-plus-bilinear map of reference points Yp (k, 2) for all points: (n, k, 2)."""
-        n = F.shape[0]
         # as matrix products (x_i = C_i + F_ij Y_j + ½ l H_ijk Y_j Y_k): a three-operand einsum
         # costs 0.3 ms per 500-fibril point, measured
         x = CENTER + np.matmul(Yp, np.swapaxes(F, 1, 2))
         if H is not None:
-            YY = (Yp[:, :, None] * Yp[:, None, :]).reshape(len(Yp), 4)
-            x += (0.5 * self.averaging_length) * np.matmul(YY, np.swapaxes(H.reshape(n, 2, 4), 1, 2))
+            x += self._bilinear(H, Yp)
         return x
+
+    def _bilinear(self, H, Yp):
+        """The bilinear mode's displacement ``½ l H_ijk Y_j Y_k`` of reference points Yp (k, 2)
+        for H (n, 2, 2, 2): (n, k, 2)."""
+        YY = (Yp[:, :, None] * Yp[:, None, :]).reshape(len(Yp), 4)
+        return (0.5 * self.averaging_length) * np.matmul(
+            YY, np.swapaxes(H.reshape(len(H), 2, 4), 1, 2))
 
     def _caps(self, F):
         if self.cap is None:
@@ -478,9 +483,7 @@ class NetworkRVE:
             dx = np.einsum("pfm,pm->pf", Ys, dth[:, :m])
             if H is not None and m == 4:    # H modes: affine (see predictor_H)
                 dH = dth[:, 4:].reshape(-1, 2, 2, 2)
-                YY = (self.Y_f[:, :, None] * self.Y_f[:, None, :]).reshape(len(self.Y_f), 4)
-                dx += (0.5 * self.averaging_length) * np.matmul(
-                    YY, np.swapaxes(dH.reshape(-1, 2, 4), 1, 2)).reshape(len(dx), -1)
+                dx += self._bilinear(dH, self.Y_f).reshape(len(dx), -1)
             dx[~np.isfinite(dx)] = 0.0
             Fo = np.eye(2) + state["theta"][idx][has_Y, :4].reshape(-1, 2, 2)
             move = np.max(np.abs(np.einsum("pij,bj->pbi", Fi[has_Y] - Fo, self.Y_b)), axis=(1, 2))

@@ -10,7 +10,7 @@ from fe2_dolfinx.micro.laws import AngularSpring
 from fe2_dolfinx.micro.network import load_network
 from fe2_dolfinx.micro.protocol import Kinematics, Want
 from fe2_dolfinx.micro.registry import create_model
-from fe2_dolfinx.micro.rve import CENTER, NetworkRVE
+from fe2_dolfinx.micro.rve import NetworkRVE
 
 from _networks import generated
 
@@ -313,6 +313,6 @@ def test_mapped_start_takes_the_bilinear_increment():
     # the boundary alone moved by the bilinear increment: without it the start is invalid
     x_F = x.copy()
     dH = Hj - st["theta"][:, 4:].reshape(-1, 2, 2, 2)
-    x_F[:, model.topo.fnodes] -= model._positions(np.zeros_like(Fj), dH, model.Y_f) - CENTER
+    x_F[:, model.topo.fnodes] -= model._bilinear(dH, model.Y_f)
     assert not model._valid_start(x_F, model._caps(Fj)[0], model.state_angles(st))[0]
     assert bool(resp.converged[0]) and bool(resp.stable[0])
