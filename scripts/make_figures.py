@@ -312,14 +312,15 @@ SE500_NAMES = {
     "ensemble N=60, 6x10": "ensemble N = 60 on 6 × 10 (one per element)"}
 
 
-def speed_error_500f_rows() -> str:
-    """The 500-fibril table of docs/results.md (markdown) from
-    ``speed_error/speed_error_500f_partial_table.csv``: the completed FE² rows, their CPU
-    seconds and micro iterations, the grip-force error (± the runs' spread) and the central
-    element's φ error (deg, ± spread) at 10 and 20 %. Written to
-    ``speed_error/speed_error_500f_partial_rows.md``; tests/test_figures.py checks that the
-    results report shows these very lines."""
-    with open(SE / "speed_error_500f_partial_table.csv", newline="") as fh:
+def _rows_markdown(csv_name: str, pcts, md_name: str, note: dict | None = None) -> str:
+    """A speed-error table of docs/results.md (markdown) from the study record ``csv_name`` in
+    docs/figures/speed_error: the completed FE² rows, their CPU seconds and micro iterations,
+    the grip-force error (± the runs' spread) and the central element's φ error (deg, ± spread)
+    at the strains ``pcts`` (percent). ``note``: strain -> words after that strain's heading.
+    Written to ``md_name`` beside it; tests/test_figures.py checks that the results report
+    shows these very lines."""
+    note = note or {}
+    with open(SE / csv_name, newline="") as fh:
         rows = list(csv.DictReader(fh))
 
     def cell(r, key, sd_key, scale, unit):
@@ -333,22 +334,32 @@ def speed_error_500f_rows() -> str:
         sd = float(r.get(sd_key) or "nan")
         out += f" ± {scale * sd:.1f}" if np.isfinite(sd) else ""
         return (out + unit).replace("-", "−")
-    lines = ["| run | runs | CPU s | micro its | force error at 10 % | at 20 % (sample 1) "
-             "| φ error at 10 % (deg) | at 20 % (sample 1) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def head(what, i, p):
+        return (f"{what} at {p} %" if i == 0 else f"at {p} %") + (f" ({note[p]})" if p in note else "")
+    heads = [head("force error", i, p) for i, p in enumerate(pcts)]
+    heads += [head("φ error", i, p) + (" (deg)" if i == 0 else "") for i, p in enumerate(pcts)]
+    lines = ["| run | runs | CPU s | micro its | " + " | ".join(heads) + " |",
+             "|---|---:|---:|---:|" + "---:|" * (2 * len(pcts))]
     for r in rows:
         if r["variant"] == "dns" or r["status"] != "completed":
             continue
         its = format(int(r["micro_iterations"]), ",").replace(",", " ")
-        cells = [cell(r, f"F_err@{p}", f"F_spread@{p}", 100, " %") for p in ("10%", "20%")]
-        cells += [cell(r, f"phi_err_deg@{p}", f"phi_spread_deg@{p}", 1, "") for p in
-                  ("10%", "20%")]
+        cells = [cell(r, f"F_err@{p}%", f"F_spread@{p}%", 100, " %") for p in pcts]
+        cells += [cell(r, f"phi_err_deg@{p}%", f"phi_spread_deg@{p}%", 1, "") for p in pcts]
         lines.append(f"| {SE500_NAMES.get(r['variant'], r['variant'])} | {r['runs']} | "
                      f"{float(r['cpu_s']):.1f} | {its} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
-    (SE / "speed_error_500f_partial_rows.md").write_text(text)
-    print((SE / "speed_error_500f_partial_rows.md").relative_to(REPO))
+    (SE / md_name).write_text(text)
+    print((SE / md_name).relative_to(REPO))
     return text
+
+
+def speed_error_500f_rows() -> str:
+    """The 500-fibril table of docs/results.md (``speed_error_500f_partial_rows.md``, from
+    ``speed_error_500f_partial_table.csv``), at 10 and 20 %."""
+    return _rows_markdown("speed_error_500f_partial_table.csv", (10, 20),
+                          "speed_error_500f_partial_rows.md", {20: "sample 1"})
 
 
 def speed_error_figures():
