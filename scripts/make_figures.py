@@ -377,7 +377,21 @@ def speed_error_figures():
                               "area (20 %: its first sample only)")
     print(out2.relative_to(REPO))
     speed_error_500f_rows()
-    return [out, out2]
+    outs = [out, out2]
+    # 60 fibrils per area, every row and the whole network to 50 %
+    for tag, k in SE60_50:
+        name = f"speed_error_60f_{tag}_50pct"
+        table = _cost_error_table(f"{name}_table.csv", (10, 20, 30, 50))
+        outs.append(pp.plot_cost_error(table, [0.1, 0.2, 0.3, 0.5], SE / f"{name}_cost_error.png",
+                                       "dns", f"the whole network (fe2 dns), 60 fibrils per "
+                                       f"averaging area, K = {k}"))
+        print(outs[-1].relative_to(REPO))
+        _rows_markdown(f"{name}_table.csv", (10, 20, 30, 50), f"{name}_rows.md")
+    return outs
+
+
+#: the 60-fibril studies to 50 % (file tag, K)
+SE60_50 = (("K5", "5"),)
 
 
 # ---------------------------------------------------------------- scene 3
@@ -527,6 +541,7 @@ EXPECTED = [
     "case2/case2_9x15_chord_energy.png",
     "speed_error/speed_error_60f_20pct_cost_error.png",
     "speed_error/speed_error_500f_partial_cost_error.png",
+    *[f"speed_error/speed_error_60f_{t}_50pct_cost_error.png" for t, _ in SE60_50],
     "case3/case3_11x11_three_samples_force.png",
     "case3/case3_normal_mesh_force.png",
     "case3/case3_3x3_realisation_size_force.png",
