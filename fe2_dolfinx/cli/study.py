@@ -2,12 +2,15 @@
 
     fe2 study speed-error STUDY_OR_SCENE.toml [--quick] [--out DIR] [--only NAME ...]
                                               [--set KEY=VALUE ...] [--ranks P]
+                                              [--reference NAME] [--report]
     fe2 study ensemble SCENE [SCENE ...] --seeds K [--points N] [--out DIR]
                                               [--set KEY=VALUE ...] [--ranks P]
 
 ``speed-error``: the variants of a study file (or the default list for a scene file) against
 the reference (the whole network of the sample, or a variant); writes ``table.csv``,
-``table.md``, ``cost_error.png``, ``study.json``. ``--quick``: the study's ``[quick]`` subset
+``table.md``, ``cost_error.png``, ``study.json``. ``--reference``: the study's reference
+replaced by "dns" or a variant (with ``--report``: the same runs measured against another
+reference, e.g. the finest ensemble at strains the whole network has not reached). ``--quick``: the study's ``[quick]`` subset
 (CI size). Calling it again reuses the runs already completed. ``ensemble``: each scene K
 times with derived seeds; mean and spread of grip force, central γ and φ, and the force
 ratios to the first scene; writes ``ensemble.csv``, ``ensemble.json`` and band figures.
@@ -41,6 +44,9 @@ def add_parser(subparsers) -> None:
                    "(regions[*].KEY: every region)")
     s.add_argument("--ranks", type=int, default=None, help="MPI ranks per FE² run")
     s.add_argument("--list", action="store_true", help="list the variants and stop")
+    s.add_argument("--reference", default=None, metavar="NAME",
+                   help="measure against this instead of the study's reference: \"dns\" (the "
+                        "whole network) or a variant name")
     s.add_argument("--report", action="store_true",
                    help="run nothing: the tables from the runs already in --out, running or "
                         "stopped ones included (their status and forces so far)")
@@ -67,6 +73,13 @@ def _speed_error(args: argparse.Namespace) -> int:
     study = load_study(args.study_file, quick=args.quick, overrides=args.overrides)
     if args.ranks:
         study.ranks = int(args.ranks)
+    if args.reference is not None:
+        names = [v.name for v in study.variants]
+        if args.reference != "dns" and args.reference not in names:
+            from ..errors import InputError
+            raise InputError(f"--reference: expected \"dns\" or a variant of the study "
+                             f"{names}, got {args.reference!r}")
+        study.reference = args.reference
     if args.list:
         for v in study.variants:
             print(f"{v.name:24s} {v.group:18s} runs {v.seeds}  {' '.join(v.set)}")

@@ -146,6 +146,20 @@ def test_quick_speed_error_study(tmp_path):
     rec2 = json.loads((out / "study.json").read_text())
     assert all(all(r["reused"]) for r in rec2["rows"].values())
     assert list(csv.DictReader(open(out / "table.csv")))[1]["F@10%"] == rows[1]["F@10%"]
+    # --reference: the same runs against a variant; each row's error relative to it
+    assert main(["-q", "study", "speed-error", "case2_speed_error", "--quick", "--report",
+                 "--reference", "base", "--out", str(out)]) == 0
+    rb = {r["variant"]: r for r in csv.DictReader(open(out / "table.csv"))}
+    assert "dns" not in rb and set(rb) == {r["variant"] for r in rows} - {"dns"}
+    for r in rb.values():
+        for s in strains:
+            Fb = float(rb["base"][f"F@{s}"])
+            assert float(r[f"F_err@{s}"]) == pytest.approx(float(r[f"F@{s}"]) / Fb - 1.0,
+                                                           rel=1e-9, abs=1e-12)
+    assert [float(rb["base"][f"F_err@{s}"]) for s in strains] == [0.0, 0.0]
+    assert "Reference: the variant 'base'" in (out / "table.md").read_text()
+    assert main(["-q", "study", "speed-error", "case2_speed_error", "--quick", "--report",
+                 "--reference", "nope", "--out", str(out)]) == 2
     # --report runs nothing: the same table from the runs there; a stopped reference gives its
     # forces up to where it got; a variant without a run is left out
     import shutil
