@@ -365,10 +365,6 @@ def speed_error_500f_rows() -> str:
 def speed_error_figures():
     from fe2_dolfinx.scenes import postprocess as pp
     strains = [0.1, 0.2]
-    table = _cost_error_table("speed_error_60f_20pct_table.csv", (10, 20))
-    out = pp.plot_cost_error(table, strains, SE / "speed_error_60f_20pct_cost_error.png", "dns",
-                             "the whole network (fe2 dns), 60 fibrils per averaging area")
-    print(out.relative_to(REPO))
     # 500 fibrils per area: the rows completed so far (the reference: both samples at 10 %)
     table = _cost_error_table("speed_error_500f_partial_table.csv", (10, 20),
                               keep=lambda r: r["variant"] == "dns" or r["status"] == "completed")
@@ -377,7 +373,11 @@ def speed_error_figures():
                               "area (20 %: its first sample only)")
     print(out2.relative_to(REPO))
     speed_error_500f_rows()
-    outs = [out, out2]
+    outs = [out2]
+    # 500 fibrils per area at every strain against the finest ensemble (one micromesh per
+    # element of 6 x 10), where the whole network has not reached 30 and 50 %
+    _rows_markdown("speed_error_500f_vs_ensemble_table.csv", (10, 20, 30, 50),
+                   "speed_error_500f_vs_ensemble_rows.md")
     # 60 fibrils per area, every row and the whole network to 50 %
     for tag, k in SE60_50:
         name = f"speed_error_60f_{tag}_50pct"
@@ -387,7 +387,32 @@ def speed_error_figures():
                                        f"averaging area, K = {k}"))
         print(outs[-1].relative_to(REPO))
         _rows_markdown(f"{name}_table.csv", (10, 20, 30, 50), f"{name}_rows.md")
+    speed_error_60f_k_rows()
     return outs
+
+
+def speed_error_60f_k_rows() -> str:
+    """The 60-fibril studies at K = 0.005, 0.5 and 5 side by side (markdown,
+    ``speed_error_60f_50pct_K_rows.md``): per K the whole network's CPU seconds and a few
+    rows' grip-force errors at 10 / 20 / 30 / 50 % (± the runs' spread at 10 %)."""
+    cols = ("base", "mesh 6x10", "affine", "realisations", "ensemble N=15, 4 runs")
+    lines = ["| K | whole network CPU s | " + " | ".join(SE500_NAMES.get(c, c) for c in cols)
+             + " |", "|---:|---:|" + "---|" * len(cols)]
+    for tag, k in (("K0.005", "0.005"), ("K0.5", "0.5"), ("K5", "5")):
+        with open(SE / f"speed_error_60f_{tag}_50pct_table.csv", newline="") as fh:
+            rows = {r["variant"]: r for r in csv.DictReader(fh)}
+        cells = []
+        for c in cols:
+            r = rows[c]
+            e = " / ".join(f"{100 * float(r[f'F_err@{p}%']):+.0f}" for p in (10, 20, 30, 50))
+            sd = float(r.get("F_spread@10%") or "nan")
+            cells.append((e + " %" + (f" (± {100 * sd:.0f} % at 10 %)" if np.isfinite(sd) else ""))
+                         .replace("-", "−"))
+        lines.append(f"| {k} | {float(rows['dns']['cpu_s']):.0f} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (SE / "speed_error_60f_50pct_K_rows.md").write_text(text)
+    print((SE / "speed_error_60f_50pct_K_rows.md").relative_to(REPO))
+    return text
 
 
 #: the 60-fibril studies to 50 % (file tag, K)
@@ -539,7 +564,6 @@ EXPECTED = [
     "case2/case2_3x5_size_rotation_force.png",
     "case2/case2_3x5_chord_energy.png",
     "case2/case2_9x15_chord_energy.png",
-    "speed_error/speed_error_60f_20pct_cost_error.png",
     "speed_error/speed_error_500f_partial_cost_error.png",
     *[f"speed_error/speed_error_60f_{t}_50pct_cost_error.png" for t, _ in SE60_50],
     "case3/case3_11x11_three_samples_force.png",

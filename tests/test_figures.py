@@ -36,21 +36,27 @@ def test_records_the_script_reads_exist():
                  "case2/run_9x15_500f_energy/snapshots/probe.csv",
                  "case2/run_9x15_500f_energy/snapshots/step_0028.npz",
                  "case2/forces_6x10_500f_energy.csv",
-                 "speed_error/speed_error_60f_20pct_table.csv", "case3/ensemble_3x3_30f.csv"):
+                 "speed_error/speed_error_60f_K5_50pct_table.csv", "case3/ensemble_3x3_30f.csv"):
         assert (figures / name).is_file(), name
     assert "forces_11x11_550f_" in text
 
 
-def test_results_shows_the_500_fibril_table_of_its_record():
-    """docs/results.md's 500-fibril speed-error table is the one make_figures builds from the
-    study's record (speed_error_500f_partial_table.csv), line by line."""
+def test_results_shows_the_speed_error_tables_of_their_records():
+    """docs/results.md's speed-error tables (500 fibrils against the whole network and against
+    the finest ensemble, 60 fibrils at each K) are the ones make_figures builds from the
+    studies' records, line by line."""
     import importlib.util
     spec = importlib.util.spec_from_file_location("make_figures", SCRIPT)
     mf = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mf)
-    text = mf.speed_error_500f_rows()
+    texts = [mf.speed_error_500f_rows(), mf.speed_error_60f_k_rows(),
+             mf._rows_markdown("speed_error_500f_vs_ensemble_table.csv", (10, 20, 30, 50),
+                               "speed_error_500f_vs_ensemble_rows.md")]
+    texts += [mf._rows_markdown(f"speed_error_60f_{t}_50pct_table.csv", (10, 20, 30, 50),
+                                f"speed_error_60f_{t}_50pct_rows.md") for t, _ in mf.SE60_50]
     results = (REPO / "docs" / "results.md").read_text()
-    lines = text.strip().splitlines()
-    assert len(lines) > 10
-    for line in lines:
-        assert line in results, line
+    for text in texts:
+        lines = text.strip().splitlines()
+        assert len(lines) >= 5
+        for line in lines:
+            assert line in results, line
