@@ -1301,10 +1301,6 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
         dx, have, nf = _shifted_directions(mech, Kl, g, active, mu, kscale, opts, factors,
                                            first=it == 0)
         nfact += nf
-        if log.isEnabledFor(logging.DEBUG) and len(active) <= 4:
-            log.debug("%s it %d: residual %s, shift %s", accept, it,
-                      np.array2string(res[active], precision=3),
-                      np.array2string(mu[active], precision=1))
         its[active] += 1
         sc = mech.step_scale(xf[active], dx, opts, thr[active],
                              kink=(("both" if opts.kink_out else "in")
@@ -1313,6 +1309,13 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
         if len(kp):     # the energy descent: the kink limit once a step was not taken in full
             sc[kp] = mech.step_scale(xf[active[kp]], dx[kp], opts, thr[active[kp]], kink="in")
         dx *= sc[:, None]
+        if log.isEnabledFor(logging.DEBUG) and len(active) <= 4:
+            # a few points (a whole network, a replay): the iterate's residual, the shift of
+            # its step and the step's trust-limit scale (benchmarks/profile_dns_step.py)
+            log.debug("%s it %d: residual %s, shift %s, step scale %s", accept, it,
+                      np.array2string(res[active], precision=3),
+                      np.array2string(mu[active], precision=1),
+                      np.array2string(sc, precision=3))
         small = have & (np.max(np.abs(dx), axis=1, initial=0.0) < opts.xtol)
         slope = np.einsum("pf,pf->p", g[active][:, fd], dx)
         alpha = np.ones(len(active))

@@ -204,6 +204,33 @@ def test_run_dns_writes_forces_probe_and_record(tmp_path):
         assert int(z["step"]) == res.steps[-1].step and float(z["load"]) == 1.0
 
 
+def test_profile_of_a_whole_network_step_reads_every_iteration(tmp_path):
+    """benchmarks/profile_dns_step.py takes one step from a run's saved equilibrium with the
+    run's load-path code and reads the energy descent's per-iteration debug record (residual,
+    shift, step scale): one row per Newton iteration, the scales in (0, 1]."""
+    import importlib.util
+    from pathlib import Path
+
+    from fe2_dolfinx.scenes import parse_scene
+    from fe2_dolfinx.scenes.dns import run_dns
+    run_dns(parse_scene(copy.deepcopy(SCENE), create_models=False), tmp_path / "d")
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "profile_dns_step.py"
+    spec = importlib.util.spec_from_file_location("profile_dns_step", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.profile(tmp_path / "d", 0.25, 200, {})
+    assert res["converged"] and res["load"] == 1.0 and res["iterations"] > 0
+    rows = np.array(res["per_iteration"]["rows"])
+    assert rows.shape == (res["iterations"], 5)
+    assert np.array_equal(rows[:, 1], np.arange(res["iterations"]))
+    assert np.all((rows[:, 4] > 0) & (rows[:, 4] <= 1)) and np.all(np.isfinite(rows[:, 2]))
+    assert sum(res["step_scale_histogram"]["counts"]) == res["iterations"]
+    assert res["factorizations"] >= res["iterations"]
+    with pytest.raises(InputError, match="state_last.npz"):
+        (tmp_path / "d" / "state_last.npz").unlink()
+        mod.profile(tmp_path / "d", 0.25, 200, {})
+
+
 def test_dns_scene_errors():
     from fe2_dolfinx.scenes import parse_scene
     from fe2_dolfinx.scenes.dns import dns_from_scene
