@@ -359,18 +359,18 @@ def speed_error_500f_rows() -> str:
     """The 500-fibril table of docs/results.md (``speed_error_500f_partial_rows.md``, from
     ``speed_error_500f_partial_table.csv``), at 10 and 20 %."""
     return _rows_markdown("speed_error_500f_partial_table.csv", (10, 20),
-                          "speed_error_500f_partial_rows.md", {20: "sample 1"})
+                          "speed_error_500f_partial_rows.md")
 
 
 def speed_error_figures():
     from fe2_dolfinx.scenes import postprocess as pp
     strains = [0.1, 0.2]
-    # 500 fibrils per area: the rows completed so far (the reference: both samples at 10 %)
+    # 500 fibrils per area: the rows completed so far (the reference: both samples to 20 %)
     table = _cost_error_table("speed_error_500f_partial_table.csv", (10, 20),
                               keep=lambda r: r["variant"] == "dns" or r["status"] == "completed")
     out2 = pp.plot_cost_error(table, strains, SE / "speed_error_500f_partial_cost_error.png",
                               "dns", "the whole network (fe2 dns), 500 fibrils per averaging "
-                              "area (20 %: its first sample only)")
+                              "area (both samples to 20 %)")
     print(out2.relative_to(REPO))
     speed_error_500f_rows()
     outs = [out2]
