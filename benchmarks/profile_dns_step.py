@@ -3,7 +3,8 @@
 Usage::
 
     python benchmarks/profile_dns_step.py RUN_DIR [--dlam 0.03] [--max-iter 500]
-                                          [--newton '{"kink_landing": 0.0}'] [--no-write]
+                                          [--newton '{"kink_landing": 0.0}'] [--tag TAG]
+                                          [--no-write]
 
 ``RUN_DIR`` is a stopped or finished whole-network run (``fe2 dns``, or a study's
 ``runs/dns/sK``) with ``run.json`` and ``state_last.npz``. The sample is rebuilt as the run built
@@ -16,7 +17,7 @@ Recorded per Newton iteration (from the energy descent's debug log): the scaled 
 shift μ of the step (relative to the law's stiffness) and the trust-limit scale of the step
 (1: the whole Newton step; the limits are per point, so in a whole network one pair anywhere
 scales every node's move). Printed: iterations, factorisations, seconds, the histogram of the
-step scales and of the shifts. Written: ``benchmarks/results/profile_dns_step-<date>.json`` with
+step scales and of the shifts. Written: ``benchmarks/results/profile_dns_step-<date>[-TAG].json`` with
 the machine and commit. ``docs/performance.md`` (the whole-network reference) reads it.
 """
 from __future__ import annotations
@@ -120,6 +121,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dlam", type=float, default=0.03, help="load increment of the step")
     ap.add_argument("--max-iter", type=int, default=500)
     ap.add_argument("--newton", default="{}", help="JSON: Newton options to change")
+    ap.add_argument("--tag", default="", help="suffix of the record's name")
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
     res = profile(a.run_dir, a.dlam, a.max_iter, json.loads(a.newton))
@@ -137,7 +139,8 @@ def main(argv=None) -> int:
         today = datetime.date.today().isoformat()
         res.update(date=today, machine=machine_info(), git_commit=git_commit(),
                    git_dirty=git_dirty())
-        out = ROOT / "benchmarks" / "results" / f"profile_dns_step-{today}.json"
+        tag = f"-{a.tag}" if a.tag else ""
+        out = ROOT / "benchmarks" / "results" / f"profile_dns_step-{today}{tag}.json"
         out.write_text(json.dumps(res, indent=1))
         print(f"wrote {out.relative_to(ROOT)}")
     return 0
