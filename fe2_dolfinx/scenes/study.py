@@ -376,7 +376,10 @@ def run_one(spec: dict, folder: Path, ranks: int = 1, timeout=None) -> dict:
             (folder / f).unlink(missing_ok=True)
         for f in folder.glob("state_*.npz"):
             f.unlink()
-    _spec_file(folder).write_text(json.dumps(spec, indent=1))
+    # written whole (a --report beside a starting run reads either spec, never a part of one)
+    tmp = folder / "spec.json.tmp"
+    tmp.write_text(json.dumps(spec, indent=1))
+    os.replace(tmp, _spec_file(folder))
     cmd = [sys.executable, "-m", "fe2_dolfinx.scenes.study", "--worker",
            str(_spec_file(folder))] + (["--resume"] if resume else [])
     if spec["kind"] == "fe2" and ranks > 1:
