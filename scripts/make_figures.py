@@ -312,14 +312,12 @@ SE500_NAMES = {
     "ensemble N=60, 6x10": "ensemble N = 60 on 6 × 10 (one per element)"}
 
 
-def _rows_markdown(csv_name: str, pcts, md_name: str, note: dict | None = None) -> str:
+def _rows_markdown(csv_name: str, pcts, md_name: str) -> str:
     """A speed-error table of docs/results.md (markdown) from the study record ``csv_name`` in
     docs/figures/speed_error: the completed FE² rows, their CPU seconds and micro iterations,
     the grip-force error (± the runs' spread) and the central element's φ error (deg, ± spread)
-    at the strains ``pcts`` (percent). ``note``: strain -> words after that strain's heading.
-    Written to ``md_name`` beside it; tests/test_figures.py checks that the results report
-    shows these very lines."""
-    note = note or {}
+    at the strains ``pcts`` (percent). Written to ``md_name`` beside it; tests/test_figures.py
+    checks that the results report shows these very lines."""
     with open(SE / csv_name, newline="") as fh:
         rows = list(csv.DictReader(fh))
 
@@ -335,10 +333,8 @@ def _rows_markdown(csv_name: str, pcts, md_name: str, note: dict | None = None) 
         out += f" ± {scale * sd:.1f}" if np.isfinite(sd) else ""
         return (out + unit).replace("-", "−")
 
-    def head(what, i, p):
-        return (f"{what} at {p} %" if i == 0 else f"at {p} %") + (f" ({note[p]})" if p in note else "")
-    heads = [head("force error", i, p) for i, p in enumerate(pcts)]
-    heads += [head("φ error", i, p) + (" (deg)" if i == 0 else "") for i, p in enumerate(pcts)]
+    heads = [f"force error at {p} %" if i == 0 else f"at {p} %" for i, p in enumerate(pcts)]
+    heads += [f"φ error at {p} % (deg)" if i == 0 else f"at {p} %" for i, p in enumerate(pcts)]
     lines = ["| run | runs | CPU s | micro its | " + " | ".join(heads) + " |",
              "|---|---:|---:|---:|" + "---:|" * (2 * len(pcts))]
     for r in rows:
@@ -372,12 +368,7 @@ def speed_error_figures():
                               "dns", "the whole network (fe2 dns), 500 fibrils per averaging "
                               "area (both samples to 20 %)")
     print(out2.relative_to(REPO))
-    speed_error_500f_rows()
     outs = [out2]
-    # 500 fibrils per area at every strain against the finest ensemble (one micromesh per
-    # element of 6 x 10), where the whole network has not reached 30 and 50 %
-    _rows_markdown("speed_error_500f_vs_ensemble_table.csv", (10, 20, 30, 50),
-                   "speed_error_500f_vs_ensemble_rows.md")
     # 60 fibrils per area, every row and the whole network to 50 %
     for tag, k in SE60_50:
         name = f"speed_error_60f_{tag}_50pct"
@@ -386,9 +377,21 @@ def speed_error_figures():
                                        "dns", f"the whole network (fe2 dns), 60 fibrils per "
                                        f"averaging area, K = {k}"))
         print(outs[-1].relative_to(REPO))
-        _rows_markdown(f"{name}_table.csv", (10, 20, 30, 50), f"{name}_rows.md")
-    speed_error_60f_k_rows()
+    speed_error_rows()
     return outs
+
+
+def speed_error_rows() -> list:
+    """Every speed-error table of docs/results.md (markdown texts), each written beside its
+    record: 500 fibrils against the whole network (10, 20 %) and against the finest ensemble
+    (one micromesh per element of 6 x 10, where the whole network has not reached 30 and
+    50 %), the 60-fibril studies to 50 % and their K table."""
+    texts = [speed_error_500f_rows(),
+             _rows_markdown("speed_error_500f_vs_ensemble_table.csv", (10, 20, 30, 50),
+                            "speed_error_500f_vs_ensemble_rows.md")]
+    texts += [_rows_markdown(f"speed_error_60f_{t}_50pct_table.csv", (10, 20, 30, 50),
+                             f"speed_error_60f_{t}_50pct_rows.md") for t, _ in SE60_50]
+    return texts + [speed_error_60f_k_rows()]
 
 
 def speed_error_60f_k_rows() -> str:

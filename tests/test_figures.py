@@ -49,11 +49,8 @@ def test_results_shows_the_speed_error_tables_of_their_records():
     spec = importlib.util.spec_from_file_location("make_figures", SCRIPT)
     mf = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mf)
-    texts = [mf.speed_error_500f_rows(), mf.speed_error_60f_k_rows(),
-             mf._rows_markdown("speed_error_500f_vs_ensemble_table.csv", (10, 20, 30, 50),
-                               "speed_error_500f_vs_ensemble_rows.md")]
-    texts += [mf._rows_markdown(f"speed_error_60f_{t}_50pct_table.csv", (10, 20, 30, 50),
-                                f"speed_error_60f_{t}_50pct_rows.md") for t, _ in mf.SE60_50]
+    texts = mf.speed_error_rows()
+    assert len(texts) == 3 + len(mf.SE60_50)
     results = (REPO / "docs" / "results.md").read_text()
     for text in texts:
         lines = text.strip().splitlines()

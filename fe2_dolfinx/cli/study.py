@@ -10,8 +10,8 @@
 the reference (the whole network of the sample, or a variant); writes ``table.csv``,
 ``table.md``, ``cost_error.png``, ``study.json``. ``--reference``: the study's reference
 replaced by "dns" or a variant (with ``--report``: the same runs measured against another
-reference, e.g. the finest ensemble at strains the whole network has not reached). ``--quick``: the study's ``[quick]`` subset
-(CI size). Calling it again reuses the runs already completed. ``ensemble``: each scene K
+reference, e.g. the finest ensemble at strains the whole network has not reached).
+``--quick``: the study's ``[quick]`` subset (CI size). Calling it again reuses the runs already completed. ``ensemble``: each scene K
 times with derived seeds; mean and spread of grip force, central γ and φ, and the force
 ratios to the first scene; writes ``ensemble.csv``, ``ensemble.json`` and band figures.
 See ``fe2_dolfinx/scenes/study.py``.
@@ -70,16 +70,10 @@ def add_parser(subparsers) -> None:
 
 def _speed_error(args: argparse.Namespace) -> int:
     from ..scenes.study import load_study, run_speed_error
-    study = load_study(args.study_file, quick=args.quick, overrides=args.overrides)
+    study = load_study(args.study_file, quick=args.quick, overrides=args.overrides,
+                       reference=args.reference)
     if args.ranks:
         study.ranks = int(args.ranks)
-    if args.reference is not None:
-        names = [v.name for v in study.variants]
-        if args.reference != "dns" and args.reference not in names:
-            from ..errors import InputError
-            raise InputError(f"--reference: expected \"dns\" or a variant of the study "
-                             f"{names}, got {args.reference!r}")
-        study.reference = args.reference
     if args.list:
         for v in study.variants:
             print(f"{v.name:24s} {v.group:18s} runs {v.seeds}  {' '.join(v.set)}")

@@ -187,12 +187,32 @@ def default_variants(scene_raw: dict, quick: bool = False) -> list:
     return out
 
 
-def load_study(path, quick: bool = False, overrides=()) -> Study:
+def _checked_reference(ref: str, names: list, where: str) -> str:
+    """``ref`` if it is "dns" or one of the variant ``names``; else an InputError naming
+    ``where`` it came from."""
+    if ref != "dns" and ref not in names:
+        raise InputError(f"{where}: expected \"dns\" or a variant name {names}, got {ref!r}")
+    return ref
+
+
+def load_study(path, quick: bool = False, overrides=(), reference: str | None = None) -> Study:
     """A study from a study file (``[study]`` table) or a scene file (default variants).
 
+    Args:
+        reference: in place of the study's reference: "dns" or a variant name (``fe2 study
+            speed-error --reference``).
+
     Raises:
-        InputError: bad study keys or values (named), a missing scene.
+        InputError: bad study keys or values (named), a missing scene, an unknown reference.
     """
+    st = _load_study(path, quick, overrides)
+    if reference is not None:
+        st.reference = _checked_reference(reference, [v.name for v in st.variants],
+                                          "--reference")
+    return st
+
+
+def _load_study(path, quick: bool, overrides) -> Study:
     p = Path(path)
     if not p.is_file():           # a packaged study (scenes/studies/), else a packaged scene
         pk = Path(__file__).resolve().parent / "studies" / (p.name if p.suffix else p.name + ".toml")
@@ -250,10 +270,7 @@ def load_study(path, quick: bool = False, overrides=()) -> Study:
     names = [v.name for v in variants]
     if len(set(names)) != len(names):
         raise InputError(f"study.variants: duplicate names in {names}")
-    ref = st.get("reference", "dns")
-    if ref != "dns" and ref not in names:
-        raise InputError(f"study.study.reference: expected \"dns\" or a variant name, got "
-                         f"{ref!r}")
+    ref = _checked_reference(st.get("reference", "dns"), names, "study.study.reference")
     if not strains or any(not 0 < s < 10 for s in strains):
         raise InputError(f"study.study.strains: expected grip strains in (0, 10), got {strains}")
     return Study(st.get("name", p.stem), scene_path, sets, sorted(strains), ref,
