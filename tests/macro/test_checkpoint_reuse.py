@@ -25,7 +25,8 @@ def _scene(reuse=True, **load):
     raw = copy.deepcopy(SCENE)
     raw["load"].update(load)
     raw["work"] = {"reuse": reuse, "balance": "cost"}
-    raw["solver"] = {"snes_rtol": 1e-8, "snes_atol": 1e-10}
+    raw["solver"] = {"snes_rtol": 1e-8, "snes_atol": 1e-10,
+                     "pc_factor_mat_solver_type": "superlu_dist"}    # (test_checkpoint.py)
     return parse_scene(raw)
 
 

@@ -33,7 +33,12 @@ SCENE = {
             {"boundary": "right", "type": "displacement", "displacement": [0.15, 0.0]}],
     "load": {"initial_step": 0.5, "max_step": 0.5},
     "physics": {"use_Q": True, "higher_order": True},
-    "solver": {"snes_rtol": 1e-10, "snes_atol": 1e-10},
+    # superlu_dist: the resumed path is compared with the uninterrupted one bit for bit
+    # (micro iteration counts). MUMPS on 2 ranks is not bitwise repeatable: the same run
+    # differed in about 1 of 17 tries by one micro iteration, from the first macro solve
+    # on; superlu_dist repeated 124 of 124 (docs/performance.md, "Reproducibility").
+    "solver": {"snes_rtol": 1e-10, "snes_atol": 1e-10,
+               "pc_factor_mat_solver_type": "superlu_dist"},
     "output": {"xdmf": False},
 }
 
