@@ -3,7 +3,7 @@ again, with each direct solver of the macro Newton.
 
 Usage (under MPI; one rank is always repeatable)::
 
-    mpirun -n 2 /usr/bin/python3 benchmarks/bench_repeatability.py [--runs 40]
+    mpirun -n 2 /usr/bin/python3 benchmarks/bench_repeatability.py [--runs 40] [--busy 2]
                 [--solvers mumps superlu_dist] [--tag TAG] [--no-write]
 
 The scene is the MPI tests' ensemble scene: 2 × 3 quads, three 40-fibril micromeshes, Q and the
@@ -14,8 +14,10 @@ paths then agree to about 1e-13 in force, and a micro Newton near its tolerance 
 iteration more). Checkpoint tests that compare a resumed path with the uninterrupted one bit
 for bit (``tests/macro/test_checkpoint*.py``, ``test_ensemble.py``) need a repeatable solver.
 
-The machine's load matters (MUMPS schedules its work dynamically between the ranks): give the
-same background load to every solver in one run, as this script does by alternating them.
+The machine's load matters: MUMPS schedules its work between the ranks dynamically, and on a
+quiet machine its runs may all take one path. ``--busy K`` starts K busy processes (pure Python
+loops, one core each) beside the ranks for the whole benchmark, as a loaded CI machine has; the
+solvers alternate run by run, so each sees the same background.
 
 Prints the paths per solver and writes ``benchmarks/results/bench_repeatability-<date>[-TAG].json``
 with the machine and commit (rank 0). ``docs/performance.md`` ("Reproducibility") reads it.
@@ -28,6 +30,7 @@ import csv
 import datetime
 import json
 import logging
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -74,23 +77,32 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=40, help="runs per solver")
     ap.add_argument("--solvers", nargs="+", default=["mumps", "superlu_dist"])
+    ap.add_argument("--busy", type=int, default=0,
+                    help="busy processes beside the ranks (background load)")
     ap.add_argument("--tag", default="", help="suffix of the record's name")
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     comm = MPI.COMM_WORLD
     base = Path(comm.bcast(tempfile.mkdtemp(prefix="fe2-repeat-") if comm.rank == 0 else None))
+    busy = ([subprocess.Popen([sys.executable, "-c", "while True: pass"])
+             for _ in range(a.busy)] if comm.rank == 0 else [])
     paths = {s: {} for s in a.solvers}
-    for k in range(a.runs):
-        for s in a.solvers:                     # alternating: the same background for each
-            p = one_run(s, base / f"{s}-{k}")
-            paths[s][p] = paths[s].get(p, 0) + 1
-        if comm.rank == 0 and (k + 1) % 10 == 0:
-            print(f"  {k + 1} runs per solver: " + ", ".join(
-                f"{s} {len(paths[s])} path(s)" for s in a.solvers), flush=True)
+    try:
+        for k in range(a.runs):
+            for s in a.solvers:                 # alternating: the same background for each
+                p = one_run(s, base / f"{s}-{k}")
+                paths[s][p] = paths[s].get(p, 0) + 1
+            if comm.rank == 0 and (k + 1) % 10 == 0:
+                print(f"  {k + 1} runs per solver: " + ", ".join(
+                    f"{s} {len(paths[s])} path(s)" for s in a.solvers), flush=True)
+    finally:
+        for b in busy:
+            b.kill()
     if comm.rank != 0:
         return 0
     res = {"benchmark": "bench_repeatability", "ranks": comm.size, "runs": a.runs,
+           "busy_processes": a.busy,
            "scene": SCENE, "solvers": {}}
     for s in a.solvers:
         ps = sorted(paths[s].items(), key=lambda kv: -kv[1])
@@ -100,8 +112,9 @@ def main(argv=None) -> int:
             "paths": [{"runs": n, "micro_iterations": list(its), "right_Rx": list(f)}
                       for (its, f), n in ps],
             "distinct_paths": len(ps), "final_force_relative_spread": spread}
-        print(f"{s}: {len(ps)} distinct path(s) in {a.runs} runs on {comm.size} ranks, final "
-              f"grip force spread {spread:.1e} (relative)")
+        print(f"{s}: {len(ps)} distinct path(s) in {a.runs} runs on {comm.size} ranks "
+              f"({a.busy} busy processes beside), final grip force spread {spread:.1e} "
+              f"(relative)")
         for (its, f), n in ps:
             print(f"    {n:3d} runs: micro iterations {list(its)}, grip force {list(f)}")
     if not a.no_write:

@@ -22,4 +22,4 @@ def test_superlu_dist_repeats_a_run_bit_for_bit(capsys):
     assert mod.main(["--runs", "3", "--solvers", "superlu_dist", "--no-write"]) == 0
     out = capsys.readouterr().out
     if MPI.COMM_WORLD.rank == 0:
-        assert "superlu_dist: 1 distinct path(s) in 3 runs" in out, out
+        assert "superlu_dist: 1 distinct path(s) in 3 runs on" in out, out
