@@ -695,6 +695,16 @@ class NewtonOptions:
             37.9 % strain, 2488 iterations; inside, 38.7 %, the iteration cap after 27 029
             with the sub-steps); with the inward limit alone they converge in 67 and 26
             iterations (their replays, ``docs/theory.md`` §2).
+        kink_active: the energy descent's kink treatment by an active set, in up to this many
+            rounds per iteration (0: off, the kink limit alone). Where the kink limit applies
+            (a point's steps after its first shortened one), the pairs that the Newton step
+            would carry across θ_b into their barrier are held at θ_b in the step's model: each
+            adds the barrier's stiffness at the kink, k = 2 K_b / θ_b², as
+            ``k ∇θ ∇θᵀ`` to K_ii and ``k (θ − θ_b) ∇θ`` to the gradient, and the step is
+            solved again; a round adds the pairs the new step carries across, and the kink
+            limit then acts only on pairs not held. One pair anywhere no longer scales a whole
+            network's step (``docs/theory.md`` §2, ``docs/performance.md``). For points of
+            few lanes (a whole network, a replay); the step is kept only where it descends.
     """
 
     rtol: float = 1e-9
@@ -713,6 +723,7 @@ class NewtonOptions:
     nonmonotone: float = 10.0
     kink_landing: float = 1e-6
     kink_out: bool = False
+    kink_active: int = 0
 
 
 @dataclass
@@ -1205,6 +1216,71 @@ def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None, firs
     return dx, have, nfact
 
 
+def _kink_held_direction(mech, xf, K, g, theta, d0, mu, p, kscale, opts):
+    """The energy descent's step of one point with the kink held by an active set
+    (``opts.kink_active`` rounds; see :class:`NewtonOptions`). xf (ndof,), K (nnz_K,),
+    g (ndof,), theta (n_triples,) at the iterate, d0 (nf,) its plain step; mu (n,) the shifts,
+    raised in place at point p as :func:`_shifted_directions` does.
+
+    Returns:
+        (d (nf,), step scale, held pairs (indices), factorisations), or d None where no pair
+        crosses or the held step is no descent direction (the caller keeps the plain step).
+    """
+    topo = mech.topo
+    t = topo.triples
+    fd = topo.fdofs
+    tb = mech._theta_b
+    ang = mech.angular
+    Kb = ang.barrier_K if getattr(ang, "barrier_K", None) is not None else mech.barrier_K
+    x = xf.reshape(-1, 2)
+    a = x[t[:, 1]] - x[t[:, 0]]
+    b = x[t[:, 2]] - x[t[:, 0]]
+    pa = (a @ _R.T) / np.maximum(np.einsum("ti,ti->t", a, a), 1e-300)[:, None]
+    pb = (b @ _R.T) / np.maximum(np.einsum("ti,ti->t", b, b), 1e-300)[:, None]
+    gth = np.concatenate([pa - pb, -pa, pb], axis=1)            # (t, 6): ∇θ over (o, m, n)
+    land = tb * (1.0 - opts.kink_landing)
+    outside = (tb > 0) & ~topo.degenerate & (theta > tb)
+    tdofs = topo.tri_dofs
+    loc0 = len(topo.seg) * 16
+
+    def dtheta(d):
+        full = np.zeros(topo.ndof)
+        full[fd] = d
+        return np.einsum("tj,tj->t", gth, full[tdofs])
+
+    held = np.zeros(len(t), bool)
+    d, nfact, dth = d0, 0, dtheta(d0)
+    for _ in range(int(opts.kink_active)):
+        cross = outside & ~held & (theta + dth < land)
+        if not np.any(cross):
+            break
+        held |= cross
+        h = np.flatnonzero(held)
+        k = 2.0 * Kb / tb[h] ** 2
+        Km = K.copy()
+        np.add.at(Km, topo.k_dst[loc0 + 36 * h[:, None] + np.arange(36)[None, :]],
+                  k[:, None] * (gth[h][:, :, None] * gth[h][:, None, :]).reshape(len(h), 36))
+        gm = g.copy()
+        np.add.at(gm, tdofs[h], (k * (theta[h] - tb[h]))[:, None] * gth[h])
+        mp = mu[p:p + 1].copy()
+        dd, have, nf = _shifted_directions(mech, Km[None], gm[None], np.array([0]), mp,
+                                           kscale, opts)
+        nfact += nf
+        mu[p] = mp[0]
+        if not have[0]:
+            return None, 1.0, held, nfact
+        d = dd[0]
+        dth = dtheta(d)
+    if not np.any(held) or float(g[fd] @ d) >= 0.0:
+        return None, 1.0, held, nfact
+    # the trust limits without the kink, then the kink limit on the pairs not held
+    sc = float(mech.step_scale(xf[None], d[None], opts, theta[None], kink=False)[0])
+    free = outside & ~held & (theta + dth < land)
+    if np.any(free):
+        sc = min(sc, float(np.min((land[free] - theta[free]) / dth[free])))
+    return d, sc, held, nfact
+
+
 def minimize_energy(mech: NetworkMechanics, x_init: np.ndarray, cap=None,
                     opts: NewtonOptions = NewtonOptions(), theta_ref=None,
                     max_iter: int = 300, start: dict | None = None) -> EquilibriumResult:
@@ -1306,7 +1382,18 @@ def _descend(mech, x_init, cap, opts, theta_ref, max_iter, accept, start=None) -
                              kink=(("both" if opts.kink_out else "in")
                                    if accept == "residual" else False))
         kp = np.flatnonzero(kinked[active]) if accept == "energy" else []
-        if len(kp):     # the energy descent: the kink limit once a step was not taken in full
+        if len(kp) and opts.kink_active > 0 and mech.angular is not None:
+            for j in kp:        # the kink held by an active set (few points: one at a time)
+                p = active[j]
+                d, s_, held, nf = _kink_held_direction(mech, xf[p], Kl[p], g[p], thr[p],
+                                                       dx[j], mu, p, kscale, opts)
+                nfact += nf
+                if d is not None:
+                    dx[j], sc[j] = d, s_
+                else:
+                    sc[j] = mech.step_scale(xf[p][None], dx[j][None], opts, thr[p][None],
+                                            kink="in")[0]
+        elif len(kp):   # the energy descent: the kink limit once a step was not taken in full
             sc[kp] = mech.step_scale(xf[active[kp]], dx[kp], opts, thr[active[kp]], kink="in")
         dx *= sc[:, None]
         if log.isEnabledFor(logging.DEBUG) and len(active) <= 4:
