@@ -1271,6 +1271,9 @@ def _kink_held_direction(mech, xf, K, g, theta, d0, mu, p, kscale, opts):
             return None, 1.0, held, nfact
         d = dd[0]
         dth = dtheta(d)
+    if log.isEnabledFor(logging.DEBUG):
+        log.debug("kink held: %d pairs after %d factorisations, descent %s",
+                  int(np.count_nonzero(held)), nfact, bool(float(g[fd] @ d) < 0.0))
     if not np.any(held) or float(g[fd] @ d) >= 0.0:
         return None, 1.0, held, nfact
     # the trust limits without the kink, then the kink limit on the pairs not held

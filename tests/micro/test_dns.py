@@ -346,3 +346,35 @@ def test_study_goes_on_with_a_stopped_whole_network(tmp_path):
     assert cost["cpu_s"] == rec["cpu_s"] >= sum(s["cpu"] for s in rec["steps"])   # the whole run
     assert len(list(csv.DictReader(open(folder / "forces.csv")))) == 4
     assert run_one(spec, folder)["reused"]                   # now completed: reused as it is
+
+
+def test_kink_held_by_an_active_set_reaches_the_same_equilibria(caplog):
+    """NewtonOptions.kink_active: the energy descent's step holds the pairs it would carry
+    into their barrier at θ_b (an active set) instead of scaling the whole network's step to
+    the first crossing. A small whole network (100 fibrils per area, 2 x 3 areas) to 50 % in
+    ten steps: the active set acts (pairs are held), and every step ends at the same
+    equilibrium as with the kink limit alone: grip forces equal to 1e-8 (both solves converge
+    to the scaled residual 1e-9; seen: 5e-12)."""
+    import logging
+
+    from fe2_dolfinx.micro.dns import solve_load_path
+    from fe2_dolfinx.micro.equilibrium import NewtonOptions
+    from fe2_dolfinx.scenes import parse_scene
+    from fe2_dolfinx.scenes.dns import dns_from_scene
+    raw = copy.deepcopy(SCENE)
+    raw["regions"][0]["params"]["generate"]["fibrils"] = 100
+    raw["mesh"]["size"] = [0.2, 0.3]
+    raw["bcs"][1]["displacement"] = [0.1, 0.0]
+    raw["load"] = {"initial_step": 0.1, "max_step": 0.1, "stops": []}
+    forces = {}
+    for rounds in (0, 5):
+        model, path, _ = dns_from_scene(parse_scene(copy.deepcopy(raw), create_models=False))
+        model.newton = NewtonOptions(**{**model.newton.__dict__, "kink_active": rounds})
+        caplog.clear()
+        with caplog.at_level(logging.DEBUG, logger="fe2_dolfinx.micro.equilibrium"):
+            steps = solve_load_path(model, path)
+        held = [r.args[0] for r in caplog.records if "kink held" in str(r.msg)]
+        assert (len(held) > 0 and max(held) > 0) if rounds else not held
+        assert model.failed is None and steps[-1].load == pytest.approx(1.0)
+        forces[rounds] = np.array([s.reactions["right"][0] for s in steps])
+    np.testing.assert_allclose(forces[5], forces[0], rtol=1e-8)
