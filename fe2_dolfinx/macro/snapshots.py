@@ -23,8 +23,9 @@ Written into ``outdir/snapshots/`` (rank 0):
 * ``probe.csv``: per accepted step the Gauss-point average over the probe cell (the cell whose
   reference midpoint is nearest to ``probe``, default the domain centre) of the models'
   scalar extras (``gamma``, ``gamma_xx``, ``gamma_yy``, ``phi``, ``cos_phi``, ``sin_phi``,
-  ``Omega_xx``, ``Omega_xy``, ``Omega_yy``, ...). One micro evaluation of the probe's points
-  from their converged states (0 Newton iterations for a network RVE).
+  ``Omega_xx``, ``Omega_xy``, ``Omega_yy``, ...); φ, an axial angle, and what depends on it
+  are those of the cell's mean Ω (:func:`cell_mean_extras`). One micro evaluation of the
+  probe's points from their converged states (0 Newton iterations for a network RVE).
 
 Collective: :meth:`MicroSnapshots.__call__` (gathers to rank 0).
 """
@@ -40,7 +41,40 @@ from .collective import together
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MicroSnapshots"]
+__all__ = ["MicroSnapshots", "cell_mean_extras"]
+
+#: the extras that are functions of the axial angle φ (mod π): a cell's value is not the mean of
+#: its points' (178° and 2° average to 90°)
+_AXIAL = ("phi", "phi_deg", "cos_phi", "sin_phi", "Omega1", "Omega2")
+
+
+def cell_mean_extras(vals: dict) -> dict:
+    """One cell's extras from its Gauss points' (``{name: (nq,) array}``, NaN ignored): the
+    mean of each, except φ and what depends on it. φ is an axial angle (mod π, radians), so
+    where ``Omega_xx``, ``Omega_xy``, ``Omega_yy`` are given, φ (with ``phi_deg``,
+    ``cos_phi``, ``sin_phi``, ``Omega1``, ``Omega2``) is that of the cell's mean Ω, as the
+    whole network's box gives it (``micro.dns.probe_box``); else the doubled-angle mean
+    ``½ atan2(Σ sin 2φ, Σ cos 2φ)``. Returns floats; local (no communication)."""
+    from ..micro.stats import birefringence
+    out = {k: float(np.nanmean(v)) for k, v in sorted(vals.items())}
+    if "phi" not in vals:
+        return out
+    om = [out.get(f"Omega_{a}") for a in ("xx", "xy", "yy")]
+    if all(o is not None and np.isfinite(o) for o in om):
+        b = birefringence(np.array([[om[0], om[1]], [om[1], om[2]]]), 1.0, 1.0)
+        for k in _AXIAL:
+            if k in out:
+                out[k] = float(b[k])
+        return out
+    phi = np.asarray(vals["phi"], dtype=np.float64)
+    phi = phi[np.isfinite(phi)]
+    if len(phi):
+        m = float(np.mod(0.5 * np.arctan2(np.sin(2 * phi).sum(), np.cos(2 * phi).sum()), np.pi))
+        for k, v in (("phi", m), ("phi_deg", np.degrees(m)), ("cos_phi", np.cos(m)),
+                     ("sin_phi", np.sin(m))):
+            if k in out:
+                out[k] = float(v)
+    return out
 
 
 class MicroSnapshots:
@@ -230,7 +264,7 @@ class MicroSnapshots:
             elif v.shape[1:] == (2, 2) and key == "Omega":
                 for a, (i, j) in zip(("xx", "xy", "yy"), ((0, 0), (0, 1), (1, 1))):
                     vals[f"Omega_{a}"] = v[:, i, j]
-        return {k: float(np.nanmean(v)) for k, v in sorted(vals.items())}
+        return cell_mean_extras(vals)
 
     def _append_probe(self, rec, row) -> None:
         if self._csv is None:

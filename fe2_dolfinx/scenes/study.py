@@ -489,6 +489,7 @@ def _read(folder: Path, loads, grip: str) -> dict:
     probe = folder / ("probe.csv" if (folder / "probe.csv").is_file() else
                       "snapshots/probe.csv")
     pr = _read_csv(probe) if probe.is_file() else None
+    phi_deg = _probe_phi_deg(pr) if pr is not None else None
     for j, x in enumerate(loads):
         hit = np.flatnonzero(np.abs(lam - x) <= 1e-9)
         if len(hit):
@@ -496,9 +497,22 @@ def _read(folder: Path, loads, grip: str) -> dict:
         if pr is not None and len(pr.get("load", [])):
             h2 = np.flatnonzero(np.abs(pr["load"] - x) <= 1e-9)
             if len(h2):
-                out["phi"][j] = np.degrees(pr["phi"][h2[-1]]) if "phi" in pr else np.nan
+                out["phi"][j] = phi_deg[h2[-1]] if phi_deg is not None else np.nan
                 out["gamma"][j] = pr.get("gamma", np.full(len(pr["load"]), np.nan))[h2[-1]]
     return out
+
+
+def _probe_phi_deg(pr: dict):
+    """φ (deg) per row of a probe.csv: that of the row's Ω (the cell's Gauss-point mean Ω, or
+    the whole network's box Ω) where the Ω columns are there, else the ``phi`` column. Runs
+    written before the probe took φ from the mean Ω hold in ``phi`` the points' arithmetic
+    mean, wrong where they straddle 0°/180° (``macro.snapshots.cell_mean_extras``)."""
+    from ..micro.stats import birefringence
+    if all(f"Omega_{a}" in pr for a in ("xx", "xy", "yy")):
+        om = np.stack([np.stack([pr["Omega_xx"], pr["Omega_xy"]], -1),
+                       np.stack([pr["Omega_xy"], pr["Omega_yy"]], -1)], -2)
+        return birefringence(om, 1.0, 1.0)["phi_deg"]
+    return np.degrees(pr["phi"]) if "phi" in pr else None
 
 
 def _read_probes(folder: Path, loads, name: str) -> np.ndarray:
