@@ -312,7 +312,15 @@ SE500_NAMES = {
     "ensemble N=60, 6x10": "ensemble N = 60 on 6 × 10 (one per element)"}
 
 
-def _rows_markdown(csv_name: str, pcts, md_name: str) -> str:
+#: the rows of the small-sample study (case2_speed_error_small: 2 x 3 averaging areas)
+SE_SMALL_NAMES = {**SE500_NAMES, "base": "FE² base (2 × 3, one element per averaging area)",
+                  "mesh 4x6": "mesh 4 × 6", "ensemble N=3": "micromesh ensemble N = 3",
+                  "ensemble N=6, one per element": "ensemble N = 6 (one per element)",
+                  "ensemble N=6, 4 runs": "ensemble N = 6, 4 runs",
+                  "fibrils 270, 4 runs": "RVE of 270 fibrils, 4 runs"}
+
+
+def _rows_markdown(csv_name: str, pcts, md_name: str, names=None) -> str:
     """A speed-error table of docs/results.md (markdown) from the study record ``csv_name`` in
     docs/figures/speed_error: the completed FE² rows, their CPU seconds and micro iterations,
     the grip-force error (± the runs' spread) and the central element's φ error (deg, ± spread)
@@ -343,7 +351,7 @@ def _rows_markdown(csv_name: str, pcts, md_name: str) -> str:
         its = format(int(r["micro_iterations"]), ",").replace(",", " ")
         cells = [cell(r, f"F_err@{p}%", f"F_spread@{p}%", 100, " %") for p in pcts]
         cells += [cell(r, f"phi_err_deg@{p}%", f"phi_spread_deg@{p}%", 1, "") for p in pcts]
-        lines.append(f"| {SE500_NAMES.get(r['variant'], r['variant'])} | {r['runs']} | "
+        lines.append(f"| {(names or SE500_NAMES).get(r['variant'], r['variant'])} | {r['runs']} | "
                      f"{float(r['cpu_s']):.1f} | {its} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     (SE / md_name).write_text(text)
@@ -377,6 +385,13 @@ def speed_error_figures():
                                        "dns", f"the whole network (fe2 dns), 60 fibrils per "
                                        f"averaging area, K = {k}"))
         print(outs[-1].relative_to(REPO))
+    # 500 fibrils per area on 2 x 3 averaging areas: every row and four samples to 50 %
+    table = _cost_error_table("speed_error_500f_small_table.csv", (10, 20, 30, 50))
+    outs.append(pp.plot_cost_error(table, [0.1, 0.2, 0.3, 0.5],
+                                   SE / "speed_error_500f_small_cost_error.png", "dns",
+                                   "the whole network (fe2 dns), 500 fibrils per averaging area, "
+                                   "2 × 3 areas (four samples)"))
+    print(outs[-1].relative_to(REPO))
     speed_error_rows()
     return outs
 
@@ -385,12 +400,15 @@ def speed_error_rows() -> list:
     """Every speed-error table of docs/results.md (markdown texts), each written beside its
     record: 500 fibrils against the whole network (10, 20 %) and against the finest ensemble
     (one micromesh per element of 6 x 10, where the whole network has not reached 30 and
-    50 %), the 60-fibril studies to 50 % and their K table."""
+    50 %), the 60-fibril studies to 50 % and their K table, and 500 fibrils on 2 x 3 areas
+    against four whole-network samples to 50 %."""
     texts = [speed_error_500f_rows(),
              _rows_markdown("speed_error_500f_vs_ensemble_table.csv", (10, 20, 30, 50),
                             "speed_error_500f_vs_ensemble_rows.md")]
     texts += [_rows_markdown(f"speed_error_60f_{t}_50pct_table.csv", (10, 20, 30, 50),
                              f"speed_error_60f_{t}_50pct_rows.md") for t, _ in SE60_50]
+    texts.append(_rows_markdown("speed_error_500f_small_table.csv", (10, 20, 30, 50),
+                                "speed_error_500f_small_rows.md", SE_SMALL_NAMES))
     return texts + [speed_error_60f_k_rows()]
 
 
@@ -569,6 +587,7 @@ EXPECTED = [
     "case2/case2_9x15_chord_energy.png",
     "speed_error/speed_error_500f_partial_cost_error.png",
     *[f"speed_error/speed_error_60f_{t}_50pct_cost_error.png" for t, _ in SE60_50],
+    "speed_error/speed_error_500f_small_cost_error.png",
     "case3/case3_11x11_three_samples_force.png",
     "case3/case3_normal_mesh_force.png",
     "case3/case3_3x3_realisation_size_force.png",

@@ -43,14 +43,14 @@ def test_records_the_script_reads_exist():
 
 def test_results_shows_the_speed_error_tables_of_their_records():
     """docs/results.md's speed-error tables (500 fibrils against the whole network and against
-    the finest ensemble, 60 fibrils at each K) are the ones make_figures builds from the
-    studies' records, line by line."""
+    the finest ensemble, 60 fibrils at each K, 500 fibrils on 2 x 3 areas against the whole
+    network) are the ones make_figures builds from the studies' records, line by line."""
     import importlib.util
     spec = importlib.util.spec_from_file_location("make_figures", SCRIPT)
     mf = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mf)
     texts = mf.speed_error_rows()
-    assert len(texts) == 3 + len(mf.SE60_50)
+    assert len(texts) == 4 + len(mf.SE60_50)
     results = (REPO / "docs" / "results.md").read_text()
     for text in texts:
         lines = text.strip().splitlines()
