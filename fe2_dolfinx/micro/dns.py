@@ -49,11 +49,11 @@ SIDES = ("left", "right", "bottom", "top")
 #: step shrinks with it: on a 2 x 2 sample of 500 fibrils per area, to 10 % in 4 steps, 257
 #: Newton iterations (the stretch limit binding in 203, step factors ~0.03) against 77 without
 #: both limits, at the same equilibria (grip forces equal to 1e-4 of the force). The crossing
-#: check, the angular-gap limit and the line search stay. The kink limit's pairs are held by an
-#: active set (``kink_active``, up to 5 rounds): one pair no longer scales every node's step.
-#: The same step of a 4 x 6 sample (11.25 -> 12.5 %): 90 iterations and 151 s of CPU against 108
-#: and 173 s, grip forces equal to 1e-13 (``docs/performance.md``).
-DNS_NEWTON = {"max_dstretch": math.inf, "max_rotation": math.inf, "kink_active": 5}
+#: check, the angular-gap limit and the line search stay. The kink's active set
+#: (``kink_active``) is not on by default: it saves iterations on every sample measured but
+#: costs 1.37 x the CPU on 2 x 2, the same on 2 x 3 and saves 1.14 x on a 4 x 6 step
+#: (``docs/performance.md``); a scene asks for it with ``params.newton = {kink_active = 5}``.
+DNS_NEWTON = {"max_dstretch": math.inf, "max_rotation": math.inf}
 #: a step that would leave less than this fraction of itself before a stop goes to the stop
 SLIVER = 0.3
 #: the tangent predictor's largest free-node move, in multiples of the step's largest grip move

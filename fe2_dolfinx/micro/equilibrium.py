@@ -705,7 +705,6 @@ class NewtonOptions:
             limit then acts only on pairs not held. One pair anywhere no longer scales a whole
             network's step (``docs/theory.md`` §2, ``docs/performance.md``). For points of
             few lanes (a whole network, a replay); the step is kept only where it descends.
-            The whole network's default is 5 (:data:`~fe2_dolfinx.micro.dns.DNS_NEWTON`).
     """
 
     rtol: float = 1e-9

@@ -261,7 +261,6 @@ def test_default_newton_options_keep_validity_checks():
     from fe2_dolfinx.micro.dns import DNS_NEWTON
     o = NewtonOptions(**DNS_NEWTON)
     assert o.max_gap_closure > 0 and o.max_dstretch == math.inf and o.max_rotation == math.inf
-    assert o.kink_active > 0         # the whole network holds its kinked pairs (active set)
 
 
 def _killed_after(scene, outdir, steps):
