@@ -351,11 +351,30 @@ def _spec_file(folder: Path) -> Path:
     return folder / "spec.json"
 
 
+#: where a packaged scene file lies, in any checkout or installation
+_PACKAGED = "/fe2_dolfinx/scenes/"
+
+
+def _spec_key(spec: dict) -> dict:
+    """A run spec as JSON would hold it, with a packaged scene's path reduced to its name in
+    the package: a run made from one checkout, installation or container is the same run in
+    another (the scene itself is compared whole, in ``raw``)."""
+    key = json.loads(json.dumps(spec))
+    path = str(key.get("path", "")).replace("\\", "/")
+    if _PACKAGED in path:
+        key["path"] = "package:" + path.rsplit(_PACKAGED, 1)[1]
+    return key
+
+
+def _same_spec(old: dict, spec: dict) -> bool:
+    return _spec_key(old) == _spec_key(spec)
+
+
 def _completed(folder: Path, spec: dict) -> bool:
     try:
         old = json.loads(_spec_file(folder).read_text())
         rec = json.loads((folder / "run.json").read_text())
-        return old == spec and rec.get("status") == "completed" and \
+        return _same_spec(old, spec) and rec.get("status") == "completed" and \
             (folder / "cost.json").is_file()
     except (OSError, json.JSONDecodeError):
         return False
@@ -371,7 +390,7 @@ def _stopped_dns(folder: Path, spec: dict) -> bool:
         rec = json.loads((folder / "run.json").read_text())
     except (OSError, json.JSONDecodeError):
         return False
-    return old == spec and rec.get("status") == "running" and \
+    return _same_spec(old, spec) and rec.get("status") == "running" and \
         any(folder.glob("state_*.npz"))
 
 
@@ -552,7 +571,7 @@ def _cost_so_far(folder: Path, spec: dict | None = None) -> dict | None:
             old = json.loads(_spec_file(folder).read_text())
         except (OSError, json.JSONDecodeError):
             return None
-        if old != json.loads(json.dumps(spec)):
+        if not _same_spec(old, spec):
             log.warning("study --report: %s is a run of another spec (an earlier definition "
                         "of its variant?): left out", folder)
             return None

@@ -296,3 +296,26 @@ def test_cost_of_a_stopped_run_is_its_kept_steps(tmp_path):
                                                    "cpu_s": 3.0}))
     assert _cost_so_far(tmp_path, spec)["cpu_s"] == 3.0
     assert _cost_so_far(tmp_path, {"kind": "dns", "raw": {"a": 2}}) is None
+
+
+def test_a_run_of_a_packaged_scene_is_the_same_run_from_another_checkout(tmp_path):
+    """A study folder made from one checkout (or installation, or container) is reused from
+    another: a packaged scene's path counts by its name in the package; any other path, and
+    the scene itself (``raw``), count whole."""
+    import json
+
+    from fe2_dolfinx.scenes.study import _completed, _cost_so_far, _same_spec
+    here = {"kind": "fe2", "raw": {"mesh": {"divisions": [2, 3]}},
+            "path": "/opt/app/lib/python3.11/site-packages/fe2_dolfinx/scenes/case2_dns.toml"}
+    there = {**here, "path": "/home/user/fe2-dolfinx/fe2_dolfinx/scenes/case2_dns.toml"}
+    assert _same_spec(here, there)
+    assert not _same_spec(here, {**there, "path": there["path"].replace("case2_dns", "case2")})
+    assert not _same_spec(here, {**there, "raw": {"mesh": {"divisions": [4, 6]}}})
+    assert not _same_spec({**here, "path": "/a/my_scene.toml"},
+                          {**here, "path": "/b/my_scene.toml"})
+    (tmp_path / "spec.json").write_text(json.dumps(there))
+    (tmp_path / "run.json").write_text(json.dumps({"status": "completed"}))
+    (tmp_path / "cost.json").write_text(json.dumps({"wall_s": 1.0, "cpu_s": 1.0}))
+    assert _completed(tmp_path, here)
+    assert _cost_so_far(tmp_path, here)["cpu_s"] == 1.0
+    assert not _completed(tmp_path, {**here, "raw": {}})
