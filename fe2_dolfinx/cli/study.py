@@ -11,10 +11,10 @@ the reference (the whole network of the sample, or a variant); writes ``table.cs
 ``table.md``, ``cost_error.png``, ``study.json``. ``--reference``: the study's reference
 replaced by "dns" or a variant (with ``--report``: the same runs measured against another
 reference, e.g. the finest ensemble at strains the whole network has not reached).
-``--quick``: the study's ``[quick]`` subset (CI size). Calling it again reuses the runs already completed. ``ensemble``: each scene K
-times with derived seeds; mean and spread of grip force, central γ and φ, and the force
-ratios to the first scene; writes ``ensemble.csv``, ``ensemble.json`` and band figures.
-See ``fe2_dolfinx/scenes/study.py``.
+``--quick``: the study's ``[quick]`` subset (CI size). Calling it again reuses the runs already
+completed. ``ensemble``: each scene K times with derived seeds; mean and spread of grip force,
+central γ and φ, and the force ratios to the first scene; writes ``ensemble.csv``,
+``ensemble.json`` and band figures. See ``fe2_dolfinx/scenes/study.py``.
 """
 from __future__ import annotations
 

@@ -52,6 +52,14 @@ def _angle_ccw(a, b):
     return np.where(th < 0, th + TWO_PI, th)
 
 
+def _angle_gradient(a, b, aa, bb):
+    """∇θ of the angle θ from a = x_m − x_o to b = x_n − x_o over the nodes (o, m, n):
+    shape (..., 6), from a, b (..., 2) and their squared lengths aa, bb (...)."""
+    pa = (a @ _R.T) / aa[..., None]       # ∂ang(a)/∂a
+    pb = (b @ _R.T) / bb[..., None]
+    return np.concatenate([pa - pb, -pa, pb], axis=-1)
+
+
 class NetworkTopology:
     """Index arrays and sparse summation operators of one network (shared by all points).
 
@@ -555,10 +563,7 @@ class NetworkMechanics:
             Mb = dMb = None
         aa = np.einsum("pti,pti->pt", a, a)
         bb = np.einsum("pti,pti->pt", b, b)
-        pa = (a @ _R.T) / aa[..., None]       # ∂ang(a)/∂a
-        pb = (b @ _R.T) / bb[..., None]
-        # ∇θ over (o, m, n)
-        gth = np.concatenate([pa - pb, -pa, pb], axis=2)       # (n, t, 6)
+        gth = _angle_gradient(a, b, aa, bb)                     # (n, t, 6): ∇θ over (o, m, n)
         n = x.shape[0]
         K = None
         if topo.rotation == "energy":
@@ -1235,9 +1240,8 @@ def _kink_held_direction(mech, xf, K, g, theta, d0, mu, p, kscale, opts):
     x = xf.reshape(-1, 2)
     a = x[t[:, 1]] - x[t[:, 0]]
     b = x[t[:, 2]] - x[t[:, 0]]
-    pa = (a @ _R.T) / np.maximum(np.einsum("ti,ti->t", a, a), 1e-300)[:, None]
-    pb = (b @ _R.T) / np.maximum(np.einsum("ti,ti->t", b, b), 1e-300)[:, None]
-    gth = np.concatenate([pa - pb, -pa, pb], axis=1)            # (t, 6): ∇θ over (o, m, n)
+    gth = _angle_gradient(a, b, np.maximum(np.einsum("ti,ti->t", a, a), 1e-300),
+                          np.maximum(np.einsum("ti,ti->t", b, b), 1e-300))     # (t, 6)
     land = tb * (1.0 - opts.kink_landing)
     outside = (tb > 0) & ~topo.degenerate & (theta > tb)
     tdofs = topo.tri_dofs
