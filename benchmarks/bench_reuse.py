@@ -53,6 +53,8 @@ def overrides(args, scene: str, work: dict) -> list:
           f"bcs[1].displacement=[{args.extension},0.0]",
           f"load.initial_step={1.0 / args.steps!r}", f"load.max_step={1.0 / args.steps!r}",
           "load.growth=1.0", "output.xdmf=false", "output.extras=false", "output.checkpoint=0"]
+    if args.predictor:
+        ov.append(f'load.predictor="{args.predictor}"')
     if scene == "case2_regions":
         ov.append(f"regions[1].params.generate={gen}")
     ov += [f"work.{k}={str(v).lower() if isinstance(v, bool) else repr(v)}"
@@ -102,6 +104,8 @@ def launch(args, scene: str, ranks: int, work: dict) -> dict:
                "--scene", scene, "--work", json.dumps(work), "--fibrils", str(args.fibrils),
                "--mesh", *map(str, args.mesh), "--steps", str(args.steps), "--extension",
                str(args.extension), "--rotation", args.rotation, "--K", str(args.K)]
+        if args.predictor:
+            cmd += ["--predictor", args.predictor]
         if ranks > 1:
             cmd = ["mpirun", "-n", str(ranks)] + cmd
         env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
@@ -134,6 +138,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rotation", choices=("energy", "chord"), default="energy")
     ap.add_argument("--K", type=float, default=0.005)
     ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--predictor", default=None, choices=("tangent", "extrapolate", "quadratic"),
+                    help="the load steps' predictor (default: the scene's)")
     ap.add_argument("--parts", default="reuse,balance,regions")
     ap.add_argument("--tag", default="")
     ap.add_argument("--no-write", action="store_true")
@@ -168,6 +174,11 @@ def main(argv=None) -> int:
         runs["reuse"] = launch(args, "case2", R, dict(base, reuse=True))
         a, b = runs["off"], runs["reuse"]
         fig["micro_solves_saved"] = a["solved"] / b["solved"]
+        # the ceiling of reuse that linearises only each step's last sweep (the one that
+        # confirms convergence): every earlier sweep's linearisation error is of the order of
+        # the residual Newton leaves after it (docs/theory.md §11)
+        last = sum(st["micro_point_evaluations"] / st["micro_evaluations"] for st in a["steps"])
+        fig["micro_solves_saved_last_sweep_ceiling"] = a["solved"] / (a["solved"] - last)
         fig["micro_iterations_saved"] = a["micro_iterations"] / max(b["micro_iterations"], 1)
         fig["reuse_wall_ratio"] = a["path_wall_s"] / b["path_wall_s"]
         fig["reuse_grip_force_max_rel_diff"] = _rel(b["grip_force"], a["grip_force"])
@@ -177,6 +188,9 @@ def main(argv=None) -> int:
               f"({fig['micro_iterations_saved']:.2f} x), load-path wall {a['path_wall_s']:.1f} -> "
               f"{b['path_wall_s']:.1f} s ({fig['reuse_wall_ratio']:.2f} x), grip force within "
               f"{100 * fig['reuse_grip_force_max_rel_diff']:.2g} %")
+        print(f"every step's last sweep linearised and nothing else would save "
+              f"{fig['micro_solves_saved_last_sweep_ceiling']:.2f} x; measured "
+              f"{fig['micro_solves_saved']:.3f} x")
         print(f"micro solves saved: {fig['micro_solves_saved']:.1f} x")
         _write(result, args)
     if "balance" in parts:
