@@ -141,7 +141,7 @@ class LoadPath:
     cutback: float = _f(0.5, number(0.0, 1.0, lo_open=True))
     max_cutbacks: int = _f(8, integer(0, 10_000))
     hold_after_cutback: bool = _f(True, flag)
-    predictor: str = _f("extrapolate", one_of("tangent", "extrapolate", "previous"))
+    predictor: str = _f("extrapolate", one_of("tangent", "extrapolate", "quadratic", "previous"))
     stops: tuple = _f((), loads)
 
     def __post_init__(self):

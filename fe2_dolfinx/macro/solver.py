@@ -161,6 +161,7 @@ class MacroSolver:
         # predictor history and next increment, kept across solve() calls and checkpoints
         self._u_older: np.ndarray | None = None
         self._lam_older = 0.0
+        self._oldest: tuple = (None, 0.0)       # (u, lam) at the load before lam_older
         self._dlam: float | None = None
         self._step_offset = 0
 
@@ -190,6 +191,7 @@ class MacroSolver:
         self.lam = float(lam)
         self._u_older = None if u_older is None else np.array(u_older, dtype=float)
         self._lam_older = float(lam_older)
+        self._oldest = (None, 0.0)       # not in checkpoints: one secant step after a restart
         self._dlam = None if dlam is None else float(dlam)
         self.total_cutbacks = int(total_cutbacks)
         self._step_offset = int(n_steps)
@@ -203,10 +205,22 @@ class MacroSolver:
         pred = self.path.predictor
         # until |R0| is known the tolerance is at least atol (approximations stay below it)
         prob.set_tolerance(self.snes.getTolerances()[1])
-        if pred == "extrapolate" and u_older is not None and lam_old > lam_older:
+        u_oldest, lam_oldest = self._oldest
+        if (pred == "quadratic" and u_older is not None and u_oldest is not None
+                and lam_old > lam_older > lam_oldest):
+            imap = u.function_space.dofmap.index_map
+            m = imap.size_local * u.function_space.dofmap.index_map_bs
+
+            def sq_norms(a, b):            # owned entries: the same on any rank count
+                with prob.timings("communication"):
+                    return self.comm.allreduce(np.array([np.dot(a[:m], a[:m]),
+                                                         np.dot(b[:m], b[:m])]))
+            u.x.array[:] = quadratic_guess(lam, (lam_old, lam_older, lam_oldest),
+                                           (u_old, u_older, u_oldest), sq_norms)
+        elif pred in ("extrapolate", "quadratic") and u_older is not None and lam_old > lam_older:
             s = (lam - lam_old) / (lam_old - lam_older)
             u.x.array[:] = u_old + s * (u_old - u_older)
-        elif pred in ("tangent", "extrapolate"):
+        elif pred in ("tangent", "extrapolate", "quadratic"):
             self._tangent_predictor(lam, u_old)
         else:
             u.x.array[:] = u_old
@@ -407,6 +421,7 @@ class MacroSolver:
                 reactions = prob.reactions()
                 rec = self._record(trial, trial - self.lam, its, reason, cut, reactions,
                                    time.perf_counter() - t_step, tm.since(snap))
+                self._oldest = (u_older, lam_older)
                 u_older, lam_older = u_old, self.lam
                 u_old = u.x.array.copy()
                 self.lam = trial
@@ -500,6 +515,35 @@ class MacroSolver:
                      "between equilibria)", rec.step, res, self.stall.rtol,
                      rec.residual_history[0] if rec.residual_history else float("nan"),
                      rec.snes_iterations)
+
+
+def quadratic_guess(lam: float, lams: tuple, us: tuple, sq_norms) -> np.ndarray:
+    """The quadratic predictor: Lagrange extrapolation to ``lam`` through three converged states.
+
+    Args:
+        lam: the load to predict at.
+        lams: ``(lam_0, lam_1, lam_2)``, the last three converged loads, decreasing.
+        us: the displacement arrays at those loads (any equal shape).
+        sq_norms: ``sq_norms(a, b) -> (|a|^2, |b|^2)``, global squared norms (collective in
+            parallel: the solver sums owned entries over ranks).
+
+    Returns:
+        ``u_0 + t d_1 + q`` with ``t = lam - lam_0``, ``d_1`` the secant slope through the
+        last two states and ``q = t (t + h_1) f[lam_0, lam_1, lam_2]`` the quadratic part
+        (Newton's form; ``h_1 = lam_0 - lam_1``). ``q`` is scaled down to ``|t d_1|`` where it
+        is larger, so that a path that turns sharply (a bifurcation, a step far longer than the
+        two before it) never moves the guess more than twice the secant's move. Exact for a
+        path quadratic in lam (up to that limit).
+    """
+    (l0, l1, l2), (u0, u1, u2) = lams, us
+    h1, h2, t = l0 - l1, l1 - l2, lam - l0
+    d1 = (u0 - u1) / h1
+    c = (d1 - (u1 - u2) / h2) / (h1 + h2)          # second divided difference
+    lin, quad = t * d1, t * (t + h1) * c
+    nl2, nq2 = sq_norms(lin, quad)
+    if nq2 > nl2:
+        quad = quad * np.sqrt(nl2 / nq2)
+    return u0 + lin + quad
 
 
 def _max_op():
