@@ -73,7 +73,7 @@ def _stream_kernel():
         return a[0]
     n = 8 * 1024 * 1024                  # 64 MiB per array
     a, b, c = np.zeros(n), np.ones(n), np.ones(n)
-    triad(a[:10], b[:10], c[:10], 0.5, 1)
+    triad(a, b, c, 0.5, 1)               # compiles, and touches every page once
     return lambda units: triad(a, b, c, 0.5, units)
 
 
