@@ -120,7 +120,10 @@ class LoadPath:
             last two converged states (a secant: it follows the stiffening of a network better
             than the tangent and costs nothing), the tangent predictor for the first step;
             ``"tangent"``: one linear solve with the tangent at the last converged state for
-            the grip increment (one tangent sweep + one LU per step); ``"previous"``: the last
+            the grip increment (one tangent sweep + one LU per step); ``"quadratic"``:
+            Lagrange extrapolation through the last three converged states (the secant until
+            three are known; the quadratic part at most as large as the linear part; costs
+            nothing; ``docs/macro.md``); ``"previous"``: the last
             converged state with the new grip values (the whole grip move then lands in the
             first element column, which a network RVE may not survive).
         stops: loads in (0, 1) the path lands on exactly: an increment that would pass the next

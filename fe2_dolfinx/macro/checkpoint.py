@@ -6,8 +6,8 @@ step (or every ``every``-th), :class:`Checkpointer` writes one file, ``checkpoin
 run folder, holding everything the load path needs to continue exactly as if it had not
 stopped:
 
-* the macro displacement at the last two converged loads (the extrapolation predictor uses
-  both) with the coordinates of their dofs;
+* the macro displacement at the last three converged loads (the extrapolation predictor uses
+  two, the quadratic one three) with the coordinates of their dofs;
 * every region's committed micro state and solve records, as the coupler gives them
   (:meth:`~fe2_dolfinx.macro.coupling.Coupler.state_dict`: the
   :class:`~fe2_dolfinx.micro.protocol.ArrayState` arrays of any model, and the records of
@@ -150,9 +150,12 @@ class Checkpointer:
         u_older = hist["u_older"]
         n = len(X)
         bs = u.shape[1]
-        uo = (np.full((n, bs), np.nan) if u_older is None
-              else u_older[: n * bs].reshape(n, bs))
-        arrays = {"dof_x": _gather(comm, X), "u": _gather(comm, u), "u_older": _gather(comm, uo)}
+        def owned(a):
+            return np.full((n, bs), np.nan) if a is None else a[: n * bs].reshape(n, bs)
+        u_oldest = hist["u_oldest"]
+        arrays = {"dof_x": _gather(comm, X), "u": _gather(comm, u),
+                  "u_older": _gather(comm, owned(u_older)),
+                  "u_oldest": _gather(comm, owned(u_oldest))}
         coords = S.rule.coordinates()
         parts = S.coupler.state_dict()                     # committed states, solve records
         for k, (r, part) in enumerate(zip(S.coupler.regions, parts)):
@@ -167,7 +170,8 @@ class Checkpointer:
                 arrays = {k: _join(v) for k, v in arrays.items()}
                 meta = dict(format=CHECKPOINT_FORMAT, lam=solver.lam,
                             lam_older=hist["lam_older"], dlam=hist["dlam"],
-                            has_older=u_older is not None, total_cutbacks=solver.total_cutbacks,
+                            has_older=u_older is not None, lam_oldest=hist["lam_oldest"],
+                            has_oldest=u_oldest is not None, total_cutbacks=solver.total_cutbacks,
                             mpi_size=comm.size, regions=[r.name for r in S.coupler.regions],
                             steps=self.steps(), scene=self.scene,
                             mesh_sha256=self.mesh_sha256)
@@ -262,6 +266,11 @@ def _check_meta(meta: dict, path: Path) -> None:
         bad("total_cutbacks", "an integer >= 0")
     if not isinstance(meta.get("has_older"), bool):
         bad("has_older", "true or false")
+    if not isinstance(meta.get("has_oldest", False), bool):
+        bad("has_oldest", "true or false")
+    if meta.get("has_oldest") and not (num("lam_oldest")
+                                       and 0.0 <= meta["lam_oldest"] <= meta["lam_older"]):
+        bad("lam_oldest", f"a load in [0, lam_older = {meta['lam_older']}]")
     if not (isinstance(meta.get("steps"), list) and all(isinstance(d, dict) for d in meta["steps"])):
         bad("steps", "a list of step records")
     if not (isinstance(meta.get("regions"), list) and all(isinstance(r, str) for r in meta["regions"])):
@@ -319,11 +328,12 @@ def load_checkpoint(S, path) -> dict:
     scale = float(np.max(hi - lo))
     coords = S.rule.coordinates()               # collective (JIT on first use): not inside
     with together(comm, f"restoring the checkpoint {str(path)!r}"):
-        u_older = _restore(S, path, meta, scale, coords)
+        u_older, u_oldest = _restore(S, path, meta, scale, coords)
     S.coupler.invalidate()
     S.solver.restore(lam=meta["lam"], u_older=u_older, lam_older=meta["lam_older"],
                      dlam=meta["dlam"], total_cutbacks=meta["total_cutbacks"],
-                     n_steps=len(meta["steps"]))
+                     n_steps=len(meta["steps"]), u_oldest=u_oldest,
+                     lam_oldest=meta.get("lam_oldest", 0.0))
     if comm.rank == 0:
         log.info("resumed from %s: lam %.6g after %d steps (written on %d ranks)", path,
                  meta["lam"], len(meta["steps"]), meta["mpi_size"])
@@ -338,7 +348,7 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
         coords: the owned Gauss points' coordinates (``S.rule.coordinates()``).
 
     Returns:
-        u_older (local array) or None.
+        (u_older, u_oldest): local arrays, each None where the checkpoint has none.
     """
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -350,6 +360,8 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
                 raise InputError(f"resume: {str(path)!r}: the displacement is not finite or has "
                                  f"the wrong size (a damaged or hand-edited checkpoint)")
             u_older = z["u_older"][j].reshape(-1) if meta["has_older"] else None
+            u_oldest = (z["u_oldest"][j].reshape(-1) if meta.get("has_oldest")
+                        and "u_oldest" in z.files else None)
             parts = []
             for k, r in enumerate(S.coupler.regions):
                 jr = _match(z[f"r{k}.x"], coords[r.points], scale,
@@ -372,4 +384,4 @@ def _restore(S, path: Path, meta: dict, scale: float, coords: np.ndarray):
     except ValueError as exc:
         raise InputError(f"resume: {str(path)!r}: {exc}") from None
     S.u.x.array[:] = u
-    return u_older
+    return u_older, u_oldest

@@ -179,19 +179,23 @@ class MacroSolver:
 
     def history(self) -> dict:
         """The load path's memory after the last accepted step: ``u_older`` (the local
-        displacement array at the load before, or None), ``lam_older`` and ``dlam`` (the next
-        increment). Used by :mod:`~fe2_dolfinx.macro.checkpoint`."""
-        return {"u_older": self._u_older, "lam_older": self._lam_older, "dlam": self._dlam}
+        displacement array at the load before, or None), ``lam_older``, ``u_oldest`` and
+        ``lam_oldest`` (the load before that: the quadratic predictor's third state) and
+        ``dlam`` (the next increment). Used by :mod:`~fe2_dolfinx.macro.checkpoint`."""
+        return {"u_older": self._u_older, "lam_older": self._lam_older,
+                "u_oldest": self._oldest[0], "lam_oldest": self._oldest[1], "dlam": self._dlam}
 
     def restore(self, lam: float, u_older, lam_older: float, dlam, total_cutbacks: int = 0,
-                n_steps: int = 0) -> None:
+                n_steps: int = 0, u_oldest=None, lam_oldest: float = 0.0) -> None:
         """Continue a load path from a checkpoint (the problem's ``u`` and micro states are
         restored by the caller): load, predictor history, next increment, and the number of
-        steps already taken (records continue their numbering)."""
+        steps already taken (records continue their numbering). Without ``u_oldest`` (a
+        checkpoint written before it was kept) the quadratic predictor takes one secant step."""
         self.lam = float(lam)
         self._u_older = None if u_older is None else np.array(u_older, dtype=float)
         self._lam_older = float(lam_older)
-        self._oldest = (None, 0.0)       # not in checkpoints: one secant step after a restart
+        self._oldest = (None if u_oldest is None else np.array(u_oldest, dtype=float),
+                        float(lam_oldest))
         self._dlam = None if dlam is None else float(dlam)
         self.total_cutbacks = int(total_cutbacks)
         self._step_offset = int(n_steps)
@@ -207,7 +211,7 @@ class MacroSolver:
         prob.set_tolerance(self.snes.getTolerances()[1])
         u_oldest, lam_oldest = self._oldest
         if (pred == "quadratic" and u_older is not None and u_oldest is not None
-                and lam_old > lam_older > lam_oldest):
+                and u_oldest.shape == u_old.shape and lam_old > lam_older > lam_oldest):
             imap = u.function_space.dofmap.index_map
             m = imap.size_local * u.function_space.dofmap.index_map_bs
 

@@ -55,13 +55,17 @@ def _rows(folder):
     return list(csv.DictReader(open(folder / "forces.csv")))
 
 
-def test_resume_continues_the_same_load_path(tmp_out):
+@pytest.mark.parametrize("predictor", ["extrapolate", "quadratic"])
+def test_resume_continues_the_same_load_path(tmp_out, predictor):
+    """The quadratic predictor's third state (the load before the last two) is in the
+    checkpoint too: without it the first resumed step would be a secant step."""
     comm = MPI.COMM_WORLD
-    whole = run_scene(_scene(), comm, tmp_out / "whole")
+    whole = run_scene(_scene(predictor=predictor), comm, tmp_out / "whole")
     assert len(whole.records) >= 3
     stop = whole.records[1].load                  # stop at a step of "whole" (its second)
-    first = run_scene(_scene(target=stop), comm, tmp_out / "first")
-    rest = run_scene(_scene(), comm, tmp_out / "rest", resume=tmp_out / "first")
+    first = run_scene(_scene(target=stop, predictor=predictor), comm, tmp_out / "first")
+    rest = run_scene(_scene(predictor=predictor), comm, tmp_out / "rest",
+                     resume=tmp_out / "first")
     comm.barrier()
     assert len(first.records) >= 1 and len(rest.records) >= 1
     a, b = _rows(tmp_out / "whole"), _rows(tmp_out / "rest")
