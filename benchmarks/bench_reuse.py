@@ -4,7 +4,8 @@ Usage::
 
     /usr/bin/python3 benchmarks/bench_reuse.py [--fibrils 500] [--mesh 3 5] [--steps 10]
         [--extension 1.5] [--rotation energy] [--K 0.005] [--ranks 2]
-        [--parts reuse,balance,regions] [--tag TAG] [--no-write]
+        [--predictor extrapolate|quadratic|tangent] [--parts reuse,balance,regions] [--tag TAG]
+        [--no-write]
 
 Scene 2 (``case2.toml``) at ``--mesh`` with one ``--fibrils`` micromesh, ``--steps`` equal
 load steps to ``--extension`` mm (growth off, so that every variant takes the same path), each
@@ -12,7 +13,9 @@ variant a fresh process (``mpirun -n RANKS`` where more than one rank):
 
 * **reuse** (``--ranks``, balancing on): reuse off and on. Micro solves (points given to the
   models), micro iterations, wall time of the load path and the largest grip-force difference;
-  prints ``micro solves saved: N.N x`` (target >= 2 x with the grip force within 0.2 %).
+  prints ``micro solves saved: N.N x`` (target >= 2 x with the grip force within 0.2 %), and
+  beside it the ceiling of reuse that linearises only each step's last sweep
+  (``docs/theory.md`` §11).
 * **balance** (reuse off): balancing off and on on ``--ranks``, and one rank. Busy time (seconds
   inside the micro models) max / mean over ranks (target <= 1.1) and the 1 -> ``--ranks``
   speed-up of the load path's wall time with balancing on (target >= 1.8).
