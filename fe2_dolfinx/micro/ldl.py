@@ -192,12 +192,22 @@ class Symbolic:
 
 
 @njit(cache=True, fastmath={"contract"})
-def _axpy(y, a, x):
-    """y -= a * x (1-D, same length). A function of its own: numba then passes the three rows
-    as separate arrays and LLVM vectorises the loop (inline, the rows of one 2-D array are
-    not, measured)."""
-    for p in range(y.shape[0]):
-        y[p] -= a[p] * x[p]
+def _axpy(z, i, a, j, c, npts):
+    """z[i] -= a[j] * z[c] over the first ``npts`` lanes (rows of 2-D entry × point arrays).
+
+    A function of its own that takes the arrays and row indices, not the rows: LLVM then
+    vectorises the loop (inline, it did not, measured), and no row view is made (a view costs a
+    reference count; at 30 points per batch the views of the row updates took a fifth of the
+    factorisation, measured with ``benchmarks/bench_ldl.py``)."""
+    for p in range(npts):
+        z[i, p] -= a[j, p] * z[c, p]
+
+
+@njit(cache=True, fastmath={"contract"})
+def _axpy_t(y, i, r, a, j, c, npts):
+    """y[i, r] -= a[j] * y[c, r] over the first ``npts`` lanes (y: (n, m, lanes))."""
+    for p in range(npts):
+        y[i, r, p] -= a[j, p] * y[c, r, p]
 
 
 @njit(cache=True, fastmath={"contract"})
@@ -247,17 +257,20 @@ def _pivot_inverse(dk, dinv, singular):
 
 
 @njit(cache=True, fastmath={"contract"})
-def _axpy2(y, a0, x0, a1, x1):
-    """y -= a0 * x0 + a1 * x1, in that order (the same rounding as two :func:`_axpy`)."""
-    for p in range(y.shape[0]):
-        y[p] = y[p] - a0[p] * x0[p] - a1[p] * x1[p]
+def _axpy2(z, i, a, b0, c0, b1, c1, npts):
+    """z[i] -= a[b0] z[c0] + a[b1] z[c1], in that order (the same rounding as two
+    :func:`_axpy`)."""
+    for p in range(npts):
+        z[i, p] = z[i, p] - a[b0, p] * z[c0, p] - a[b1, p] * z[c1, p]
 
 
 @njit(cache=True, fastmath={"contract"})
-def _axpy4(y, a0, x0, a1, x1, a2, x2, a3, x3):
-    """y -= a0 x0 + a1 x1 + a2 x2 + a3 x3, in that order (as four :func:`_axpy`)."""
-    for p in range(y.shape[0]):
-        y[p] = y[p] - a0[p] * x0[p] - a1[p] * x1[p] - a2[p] * x2[p] - a3[p] * x3[p]
+def _axpy4(z, i, a, b0, c0, b1, c1, b2, c2, b3, c3, npts):
+    """z[i] -= a[b0] z[c0] + a[b1] z[c1] + a[b2] z[c2] + a[b3] z[c3], in that order (as four
+    :func:`_axpy`)."""
+    for p in range(npts):
+        z[i, p] = (z[i, p] - a[b0, p] * z[c0, p] - a[b1, p] * z[c1, p] - a[b2, p] * z[c2, p]
+                   - a[b3, p] * z[c3, p])
 
 
 @njit(cache=True)
@@ -283,9 +296,8 @@ def _numeric_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched
             a1 = a0 + w - 1
             for i in range(w):                  # inside the run: rows a0 + 1 .. a1
                 c = a0 + i
-                zc = z[c]
                 for r in range(1, a1 - c + 1):
-                    _axpy(z[c + r], Lx[Lp[c] + r - 1], zc)
+                    _axpy(z, c + r, Lx, Lp[c] + r - 1, c, npts)
             nsh = sched_slot[s + w - 1] - Lp[a1]    # shared rows below the run, above row k
             r0 = Lp[a1]
             i = 0
@@ -295,25 +307,22 @@ def _numeric_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched
                 b1 = Lp[c + 1] + a1 - c - 1
                 b2 = Lp[c + 2] + a1 - c - 2
                 b3 = Lp[c + 3] + a1 - c - 3
-                z0, z1, z2, z3 = z[c], z[c + 1], z[c + 2], z[c + 3]
                 for t in range(nsh):
-                    _axpy4(z[Li[r0 + t]], Lx[b0 + t], z0, Lx[b1 + t], z1, Lx[b2 + t], z2,
-                           Lx[b3 + t], z3)
+                    _axpy4(z, Li[r0 + t], Lx, b0 + t, c, b1 + t, c + 1, b2 + t, c + 2,
+                           b3 + t, c + 3, npts)
                 i += 4
             if i + 2 <= w:
                 c = a0 + i
                 b0 = Lp[c] + a1 - c
                 b1 = Lp[c + 1] + a1 - c - 1
-                z0, z1 = z[c], z[c + 1]
                 for t in range(nsh):
-                    _axpy2(z[Li[r0 + t]], Lx[b0 + t], z0, Lx[b1 + t], z1)
+                    _axpy2(z, Li[r0 + t], Lx, b0 + t, c, b1 + t, c + 1, npts)
                 i += 2
             if i < w:
                 c = a0 + i
                 b0 = Lp[c] + a1 - c
-                z0 = z[c]
                 for t in range(nsh):
-                    _axpy(z[Li[r0 + t]], Lx[b0 + t], z0)
+                    _axpy(z, Li[r0 + t], Lx, b0 + t, c, npts)
             for i in range(w):
                 c = a0 + i
                 _pivot_update(True, z[c], z[c], Dinv[c], Lx[sched_slot[s + i]],
@@ -342,14 +351,12 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
             c = sched_col[s]
             slot = sched_slot[s]
             if npts >= FEW_LANES:
-                zc = z[c]
                 for j in range(Lp[c], slot):
-                    _axpy(z[Li[j]], Lx[j], zc)
+                    _axpy(z, Li[j], Lx, j, c, npts)
                 if not symmetric:
-                    wc = w[c]
                     for j in range(Lp[c], slot):
-                        _axpy(w[Li[j]], Ux[j], wc)
-                _pivot_update(symmetric, zc, w[c], Dinv[c], Lx[slot], Ux[slot], D[k])
+                        _axpy(w, Li[j], Ux, j, c, npts)
+                _pivot_update(symmetric, z[c], w[c], Dinv[c], Lx[slot], Ux[slot], D[k])
             else:       # few points: the loop over the column's entries innermost
                 for p in range(npts):
                     zp = z[c, p]
@@ -397,7 +404,7 @@ def _solve(q, Lp, Li, Lx, Ux, Dinv, rhs, out):
             for j in range(Lp[c], Lp[c + 1]):
                 i = Li[j]
                 for r in range(m):
-                    _axpy(y[i, r], Lx[j], y[c, r])
+                    _axpy_t(y, i, r, Lx, j, c, k)
     for i in range(n):
         for r in range(m):
             for p in range(k):
@@ -414,7 +421,7 @@ def _solve(q, Lp, Li, Lx, Ux, Dinv, rhs, out):
             for j in range(Lp[c], Lp[c + 1]):
                 i = Li[j]
                 for r in range(m):
-                    _axpy(y[c, r], Ux[j], y[i, r])
+                    _axpy_t(y, c, r, Ux, j, i, k)
     for i in range(n):
         qi = q[i]
         for p in range(k):

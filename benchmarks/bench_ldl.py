@@ -1,0 +1,243 @@
+"""Benchmark: the compiled batched L D Lᵀ factorisation against its previous form (row views),
+side by side in one run, per batch size.
+
+Usage::
+
+    python benchmarks/bench_ldl.py [--lanes 8 16 30 32 60 64 128] [--repeats 7] [--points 30 60]
+                                   [--tag TAG] [--no-write]
+
+The matrix: the free-dof stiffness of scene 2's 500-fibril RVE (energy rotation, K = 0.005)
+near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's values scaled by
+``1 + 1e-3 u`` (u uniform), so that every lane is a different matrix of the same pattern.
+
+* **factorisation**, ms per point: ``micro.ldl.BatchedLDL`` as it is (the row updates take the
+  2-D arrays and row indices) against the kernel it replaced (each row update made row views,
+  kept here as the baseline), alternated A, B, A, B ... ``--repeats`` times, the minimum of
+  each; the factors compared bit for bit;
+* **warm step**, ms per point: the RVE's warm step with tangent (P, Q and the 12-column
+  tangents) for ``--points`` points (the same draw as ``bench_rve.py``), with the module's
+  symmetric kernel switched between the two (all else the same), alternated, the median.
+
+Prints a table and ``factorisation, 30 points per batch: N.NN x``; writes
+``benchmarks/results/bench_ldl-<date>[-TAG].json`` with the machine information.
+"""
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
+
+from fe2_dolfinx.micro import ldl  # noqa: E402
+
+
+# ---------------------------------------------------------------------- the baseline kernel
+@njit(cache=True, fastmath={"contract"})
+def _v_axpy(y, a, x):
+    for p in range(y.shape[0]):
+        y[p] -= a[p] * x[p]
+
+
+@njit(cache=True, fastmath={"contract"})
+def _v_axpy2(y, a0, x0, a1, x1):
+    for p in range(y.shape[0]):
+        y[p] = y[p] - a0[p] * x0[p] - a1[p] * x1[p]
+
+
+@njit(cache=True, fastmath={"contract"})
+def _v_axpy4(y, a0, x0, a1, x1, a2, x2, a3, x3):
+    for p in range(y.shape[0]):
+        y[p] = y[p] - a0[p] * x0[p] - a1[p] * x1[p] - a2[p] * x2[p] - a3[p] * x3[p]
+
+
+@njit(cache=True)
+def views_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col,
+                sched_slot, run_len, Lx, D, Dinv, singular):
+    """``ldl._numeric_fused`` as it was, with row views passed to the row updates."""
+    n = D.shape[0]
+    npts = D.shape[1]
+    z = np.zeros((n, npts))
+    for p in range(npts):
+        singular[p] = False
+    for k in range(n):
+        ldl._start_row(T, k, up_ptr, up_idx, pos_up, pos_diag, z, D)
+        s = sched_ptr[k]
+        while s < sched_ptr[k + 1]:
+            w = run_len[s]
+            a0 = sched_col[s]
+            a1 = a0 + w - 1
+            for i in range(w):
+                c = a0 + i
+                zc = z[c]
+                for r in range(1, a1 - c + 1):
+                    _v_axpy(z[c + r], Lx[Lp[c] + r - 1], zc)
+            nsh = sched_slot[s + w - 1] - Lp[a1]
+            r0 = Lp[a1]
+            i = 0
+            while i + 4 <= w:
+                c = a0 + i
+                b0 = Lp[c] + a1 - c
+                b1 = Lp[c + 1] + a1 - c - 1
+                b2 = Lp[c + 2] + a1 - c - 2
+                b3 = Lp[c + 3] + a1 - c - 3
+                z0, z1, z2, z3 = z[c], z[c + 1], z[c + 2], z[c + 3]
+                for t in range(nsh):
+                    _v_axpy4(z[Li[r0 + t]], Lx[b0 + t], z0, Lx[b1 + t], z1, Lx[b2 + t], z2,
+                             Lx[b3 + t], z3)
+                i += 4
+            if i + 2 <= w:
+                c = a0 + i
+                b0 = Lp[c] + a1 - c
+                b1 = Lp[c + 1] + a1 - c - 1
+                z0, z1 = z[c], z[c + 1]
+                for t in range(nsh):
+                    _v_axpy2(z[Li[r0 + t]], Lx[b0 + t], z0, Lx[b1 + t], z1)
+                i += 2
+            if i < w:
+                c = a0 + i
+                b0 = Lp[c] + a1 - c
+                z0 = z[c]
+                for t in range(nsh):
+                    _v_axpy(z[Li[r0 + t]], Lx[b0 + t], z0)
+            for i in range(w):
+                c = a0 + i
+                ldl._pivot_update(True, z[c], z[c], Dinv[c], Lx[sched_slot[s + i]],
+                                  Lx[sched_slot[s + i]], D[k])
+            s += w
+        ldl._pivot_inverse(D[k], Dinv[k], singular)
+
+
+# ---------------------------------------------------------------------- setup
+def rve_and_matrix():
+    """The 500-fibril RVE, its converged state near F0, and one factorisation's arguments."""
+    from fe2_dolfinx.micro.clean import clean_network
+    from fe2_dolfinx.micro.generate import generate_network
+    from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw
+    from fe2_dolfinx.micro.protocol import Kinematics, Want
+    from fe2_dolfinx.micro.rve import NetworkRVE
+    F0 = np.array([[1.05, 0.0], [0.0, 0.99]])
+    H0 = np.zeros((1, 2, 2, 2))
+    net, _ = clean_network(generate_network(500, 0.3, 88.0, 1), merge_tol=1e-3)
+    m = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=0.005),
+                   rotation="energy", cap="macro", averaging_length=0.1, backend="numba")
+    want = Want(tangent=True, Q=True)
+    r = m.evaluate(Kinematics(F0[None], H0), m.initial_state(1), Want(tangent=False))
+    r = m.evaluate(Kinematics(F0[None], H0), r.state, want)
+    cap = {}
+    orig = ldl.BatchedLDL.__init__
+
+    def spy(self, sym, vals, offset=0, symmetric=True, rows=None, shift=None):
+        if symmetric and "args" not in cap:
+            cap["args"] = (sym, np.array(vals[:1]), offset)
+        return orig(self, sym, vals, offset, symmetric, rows, shift)
+    ldl.BatchedLDL.__init__ = spy
+    try:
+        m.evaluate(Kinematics(F0[None] + 1e-3, H0), r.state, want)
+    finally:
+        ldl.BatchedLDL.__init__ = orig
+    return m, r.state, F0, H0, want, cap["args"]
+
+
+def factor_views(sym, V, offset):
+    npts = V.shape[0]
+    Lx, D = np.empty((sym.nnz_L, npts)), np.empty((sym.n, npts))
+    Dinv, sing = np.empty((sym.n, npts)), np.zeros(npts, np.bool_)
+    T = np.ascontiguousarray(V[:, offset:offset + sym.n_data].T)
+    views_fused(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_diag, sym.Lp, sym.Li,
+                sym.sched_ptr, sym.sched_col, sym.sched_slot, sym.run_len, Lx, D, Dinv, sing)
+    return Lx, D
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--lanes", type=int, nargs="+", default=[8, 16, 30, 32, 60, 64, 128])
+    ap.add_argument("--points", type=int, nargs="+", default=[30, 60])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--tag", default="")
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args(argv)
+    bad = [n for n in args.lanes + args.points if n < ldl.FEW_LANES]
+    if bad:
+        ap.error(f"--lanes/--points: expected at least {ldl.FEW_LANES} (the batched kernel's "
+                 f"threshold), got {bad}")
+    from fe2_dolfinx.micro.protocol import Kinematics
+    from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info
+    load0 = os.getloadavg()
+    m, state, F0, H0, want, (sym, row, offset) = rve_and_matrix()
+    print(f"500-fibril RVE: n = {sym.n} free dofs, nnz(L) = {sym.nnz_L}")
+    rng = np.random.default_rng(0)
+    fac = []
+    for n in args.lanes:
+        V = np.repeat(row, n, axis=0) * (1.0 + 1e-3 * rng.random((n, 1)))
+        new, old = ldl.BatchedLDL(sym, V, offset), factor_views(sym, V, offset)   # compile
+        same = bool(np.array_equal(new.Lx, old[0]) and np.array_equal(new.D, old[1]))
+        tn, to = [], []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            ldl.BatchedLDL(sym, V, offset)
+            tn.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            factor_views(sym, V, offset)
+            to.append(time.perf_counter() - t)
+        row_ = {"lanes": n, "ms_per_point": 1e3 * min(tn) / n,
+                "ms_per_point_views": 1e3 * min(to) / n, "speedup": min(to) / min(tn),
+                "same_bits": same}
+        fac.append(row_)
+        print(f"  factorisation, {n:4d} lanes: {row_['ms_per_point_views']:.3f} -> "
+              f"{row_['ms_per_point']:.3f} ms per point ({row_['speedup']:.2f} x), same bits "
+              f"{same}", flush=True)
+    warm = []
+    current = ldl._numeric_fused
+    for n in args.points:
+        F = F0[None] + np.random.default_rng(1).uniform(-1e-3, 1e-3, (n, 2, 2))
+        kin, st = Kinematics(F, np.repeat(H0, n, axis=0)), state.take(np.zeros(n, int))
+        tn, to, P = [], [], {}
+        for _ in range(max(3, args.repeats // 2)):
+            for name, kern, ts in (("new", current, tn), ("views", views_fused, to)):
+                ldl._numeric_fused = kern
+                try:
+                    c0 = time.process_time()
+                    P[name] = m.evaluate(kin, st, want).P
+                    ts.append(time.process_time() - c0)
+                finally:
+                    ldl._numeric_fused = current
+        row_ = {"points": n, "ms_per_point": 1e3 * statistics.median(tn) / n,
+                "ms_per_point_views": 1e3 * statistics.median(to) / n,
+                "speedup": statistics.median(to) / statistics.median(tn),
+                "same_P": bool(np.array_equal(P["new"], P["views"]))}
+        warm.append(row_)
+        print(f"  warm step with tangent, {n:4d} points: {row_['ms_per_point_views']:.2f} -> "
+              f"{row_['ms_per_point']:.2f} ms per point ({row_['speedup']:.2f} x), same P "
+              f"{row_['same_P']}", flush=True)
+    f30 = [r for r in fac if r["lanes"] == 30]
+    if f30:
+        print(f"factorisation, 30 points per batch: {f30[0]['speedup']:.2f} x")
+    rec = {"benchmark": "bench_ldl", "date": datetime.datetime.now().isoformat(timespec="seconds"),
+           "machine": machine_info(), "git_commit": git_commit(), "git_dirty": git_dirty(),
+           "loadavg_before": load0, "loadavg_after": os.getloadavg(), "args": vars(args),
+           "n": int(sym.n), "nnz_L": int(sym.nnz_L), "factorisation": fac, "warm_step": warm}
+    if not args.no_write:
+        out = ROOT / "benchmarks" / "results" / (
+            f"bench_ldl-{datetime.date.today().isoformat()}{'-' + args.tag if args.tag else ''}.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(rec, indent=1) + "\n")
+        print(f"wrote {out.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
