@@ -4,8 +4,8 @@ Usage::
 
     /usr/bin/python3 benchmarks/bench_reuse.py [--fibrils 500] [--mesh 3 5] [--steps 10]
         [--extension 1.5] [--rotation energy] [--K 0.005] [--ranks 2]
-        [--predictor extrapolate|quadratic|tangent] [--parts reuse,balance,regions] [--tag TAG]
-        [--no-write]
+        [--predictor extrapolate|quadratic|tangent] [--parts reuse,balance,regions]
+        [--repeats 1] [--tag TAG] [--no-write]
 
 Scene 2 (``case2.toml``) at ``--mesh`` with one ``--fibrils`` micromesh, ``--steps`` equal
 load steps to ``--extension`` mm (growth off, so that every variant takes the same path), each
@@ -18,7 +18,8 @@ variant a fresh process (``mpirun -n RANKS`` where more than one rank):
   (``docs/theory.md`` §11).
 * **balance** (reuse off): balancing off and on on ``--ranks``, and one rank. Busy time (seconds
   inside the micro models) max / mean over ranks (target <= 1.1) and the 1 -> ``--ranks``
-  speed-up of the load path's wall time with balancing on (target >= 1.8).
+  speed-up of the load path's wall time with balancing on (target >= 1.8); with ``--repeats N``
+  the three run N times in turn and the speed-ups are the medians' ratios.
 * **regions**: ``case2_regions.toml`` (the middle third of the strip on the affine model, the
   rest on the network) against the all-network run: grip-force error per step and micro time.
 
@@ -35,6 +36,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
+import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -144,6 +146,8 @@ def main(argv=None) -> int:
     ap.add_argument("--predictor", default=None, choices=("tangent", "extrapolate", "quadratic"),
                     help="the load steps' predictor (default: the scene's)")
     ap.add_argument("--parts", default="reuse,balance,regions")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of each balance variant (the speed-ups from the medians)")
     ap.add_argument("--tag", default="")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -199,12 +203,27 @@ def main(argv=None) -> int:
     if "balance" in parts:
         runs["balance_off"] = launch(args, "case2", R, dict(base, balance="off"))
         runs["one_rank"] = launch(args, "case2", 1, base)
+        walls = {k: [runs[k]["path_wall_s"]] for k in ("off", "balance_off", "one_rank")}
+        for i in range(1, args.repeats):       # again, in the same order: medians below
+            for key, ranks, work in (("off", R, base),
+                                     ("balance_off", R, dict(base, balance="off")),
+                                     ("one_rank", 1, base)):
+                d = launch(args, "case2", ranks, work)
+                runs[f"{key}_repeat{i}"] = d
+                walls[key].append(d["path_wall_s"])
+            _write(result, args)
+        med = {k: float(statistics.median(v)) for k, v in walls.items()}
+        fig["path_wall_s"] = walls
         a, b, c = runs["balance_off"], runs["off"], runs["one_rank"]
         fig["busy_max_over_mean_balance_off"] = _imbalance(a)
         fig["busy_max_over_mean_balance_on"] = _imbalance(b)
-        fig["speedup_1_to_ranks"] = c["path_wall_s"] / b["path_wall_s"]
-        fig["speedup_1_to_ranks_balance_off"] = c["path_wall_s"] / a["path_wall_s"]
+        fig["speedup_1_to_ranks"] = med["one_rank"] / med["off"]
+        fig["speedup_1_to_ranks_balance_off"] = med["one_rank"] / med["balance_off"]
         fig["balance_grip_force_max_rel_diff"] = _rel(b["grip_force"], c["grip_force"])
+        if args.repeats > 1:
+            each = {k: " ".join(f"{x:.1f}" for x in v) for k, v in walls.items()}
+            print(f"load-path wall, median of {args.repeats}: " + ", ".join(
+                f"{k} {med[k]:.1f} s ({each[k]})" for k in walls))
         print(f"balance ({R} ranks): busy time max/mean {fig['busy_max_over_mean_balance_off']:.3f}"
               f" (off) -> {fig['busy_max_over_mean_balance_on']:.3f} (on, {b['moved']} solves "
               f"moved); speed-up 1 -> {R} ranks {fig['speedup_1_to_ranks']:.2f} x (balance on), "
