@@ -164,7 +164,7 @@ def factor_views(sym, V, offset):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--lanes", type=int, nargs="+", default=[8, 16, 30, 32, 60, 64, 128])
+    ap.add_argument("--lanes", type=int, nargs="+", default=[8, 15, 16, 30, 32, 45, 60, 64, 128])
     ap.add_argument("--points", type=int, nargs="+", default=[30, 60])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--tag", default="")

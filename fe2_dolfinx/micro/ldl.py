@@ -32,6 +32,19 @@ __all__ = ["Symbolic", "BatchedLDL"]
 #: below this many points in a batch the loops over a column's entries run innermost (the
 #: vectorised loops over points cost a call per entry, too much for a few points; measured)
 FEW_LANES = 8
+#: batches of FEW_LANES points or more are padded to a multiple of this many lanes (copies of
+#: the first point's matrix): the vectorised loops over points then have no scalar remainder
+#: (LLVM's vector loop takes 16 doubles per pass here; a batch of 30 ran its last 14 lanes one
+#: by one, and 32 lanes cost less than 30; benchmarks/bench_ldl.py)
+LANE_BLOCK = 16
+
+
+def padded_lanes(npts: int) -> int:
+    """The lanes a batch of ``npts`` points is factorised with (``npts`` itself below
+    :data:`FEW_LANES`, else the next multiple of :data:`LANE_BLOCK`)."""
+    if npts < FEW_LANES:
+        return npts
+    return -(-npts // LANE_BLOCK) * LANE_BLOCK
 
 
 @njit(cache=True)
@@ -451,47 +464,64 @@ class BatchedLDL:
         npts = len(rows)
         shift = np.zeros(npts) if shift is None else np.ascontiguousarray(shift, np.float64)
         self.sym, self.n, self.npts, self.symmetric = sym, sym.n, npts, bool(symmetric)
+        # lanes beyond npts: copies of the first point (each lane's arithmetic is its own, so
+        # the padding changes no bit of the others; it is dropped from every result)
+        self.lanes = npad = padded_lanes(npts)
         nnz = sym.nnz_L
-        self.Lx = np.empty((nnz, npts))
-        self.Ux = self.Lx if symmetric else np.empty((nnz, npts))
-        self.D = np.empty((sym.n, npts))
-        self.Dinv = np.empty((sym.n, npts))
-        self.singular = np.zeros(npts, np.bool_)
+        self._Lx = np.empty((nnz, npad))
+        self._Ux = self._Lx if symmetric else np.empty((nnz, npad))
+        self._D = np.empty((sym.n, npad))
+        self._Dinv = np.empty((sym.n, npad))
+        singular = np.zeros(npad, np.bool_)
         if npts and sym.n:
             nnz = sym.n_data
             # the points' data entry-major (one copy, 0.08 ms per 500-fibril point: reading the
             # point-major rows in place costs 1 ms per point in cache misses, measured)
-            T = np.ascontiguousarray(vals[rows, offset:offset + nnz].T)
+            T = np.empty((nnz, npad))
+            T[:, :npts] = vals[rows, offset:offset + nnz].T
+            T[:, npts:] = T[:, :1]
             if np.any(shift):
-                T[sym.pos_diag] += shift[None, :]
-            self.pivot_scale = np.abs(T[sym.pos_diag])     # (n, npts): |A_ii|, factor order
+                T[sym.pos_diag, :npts] += shift[None, :]
+                T[sym.pos_diag, npts:] += shift[0]
+            self.pivot_scale = np.abs(T[sym.pos_diag, :npts])   # (n, npts): |A_ii|, factor order
             if self.symmetric and npts >= FEW_LANES:
                 _numeric_fused(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_diag, sym.Lp,
                                sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot,
-                               sym.run_len, self.Lx, self.D, self.Dinv, self.singular)
+                               sym.run_len, self._Lx, self._D, self._Dinv, singular)
             else:
                 _numeric(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_lo, sym.pos_diag,
                          sym.Lp, sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot,
-                         self.symmetric, self.Lx, self.Ux, self.D, self.Dinv, self.singular)
+                         self.symmetric, self._Lx, self._Ux, self._D, self._Dinv, singular)
         else:
             self.pivot_scale = np.zeros((sym.n, npts))
+        self.singular = singular[:npts]
+        # the factors of the batch's own points (views without the padding)
+        self.Lx, self.Ux = self._Lx[:, :npts], self._Ux[:, :npts]
+        self.D, self.Dinv = self._D[:, :npts], self._Dinv[:, :npts]
 
     def solve(self, rhs: np.ndarray, lanes=None) -> np.ndarray:
         """Solve A x = rhs for the points ``lanes`` (default all): rhs (k, n) or (k, n, m)."""
         shape = rhs.shape
         if lanes is None or (len(lanes) == self.npts and np.array_equal(lanes, np.arange(self.npts))):
             lanes = slice(None)
-            Lx, Ux, Dinv = self.Lx, self.Ux, self.Dinv
+            Lx, Ux, Dinv = self._Lx, self._Ux, self._Dinv
+            k = self.npts
         else:       # a subset: its columns copied (cheaper than the solve itself)
             lanes = np.asarray(lanes, np.int64)
-            Lx = np.ascontiguousarray(self.Lx[:, lanes])
-            Ux = Lx if self.symmetric else np.ascontiguousarray(self.Ux[:, lanes])
-            Dinv = np.ascontiguousarray(self.Dinv[:, lanes])
-        k = Dinv.shape[1]
-        r = np.ascontiguousarray(rhs.reshape(k, self.n, -1), dtype=np.float64)
+            Lx = np.ascontiguousarray(self._Lx[:, lanes])
+            Ux = Lx if self.symmetric else np.ascontiguousarray(self._Ux[:, lanes])
+            Dinv = np.ascontiguousarray(self._Dinv[:, lanes])
+            k = len(lanes)
+        kp = Dinv.shape[1]                   # k, or the padded lanes of the whole batch
+        m = 1 if rhs.ndim == 2 else rhs.shape[2]
+        r = np.empty((kp, self.n, m))
+        r[:k] = rhs.reshape(k, self.n, m)
+        if kp > k:
+            r[k:] = r[:1]
         out = np.empty_like(r)
         if self.n and k:
             _solve(self.sym.q, self.sym.Lp, self.sym.Li, Lx, Ux, Dinv, r, out)
+        out = out[:k]
         out[self.singular[lanes]] = np.nan
         return out.reshape(shape)
 
