@@ -46,25 +46,27 @@ from fe2_dolfinx.micro import ldl  # noqa: E402
 
 
 # ---------------------------------------------------------------------- the baseline kernel
-@njit(cache=True, fastmath={"contract"})
+# (not cached: numba's cache of a script run as __main__ does not load in a module imported
+# from its path, as the test does)
+@njit(cache=False, fastmath={"contract"})
 def _v_axpy(y, a, x):
     for p in range(y.shape[0]):
         y[p] -= a[p] * x[p]
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=False, fastmath={"contract"})
 def _v_axpy2(y, a0, x0, a1, x1):
     for p in range(y.shape[0]):
         y[p] = y[p] - a0[p] * x0[p] - a1[p] * x1[p]
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=False, fastmath={"contract"})
 def _v_axpy4(y, a0, x0, a1, x1, a2, x2, a3, x3):
     for p in range(y.shape[0]):
         y[p] = y[p] - a0[p] * x0[p] - a1[p] * x1[p] - a2[p] * x2[p] - a3[p] * x3[p]
 
 
-@njit(cache=True)
+@njit(cache=False)
 def views_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col,
                 sched_slot, run_len, Lx, D, Dinv, singular):
     """``ldl._numeric_fused`` as it was, with row views passed to the row updates."""

@@ -340,3 +340,32 @@ def test_barrier_kink_step_limit_is_the_reference():
     np.testing.assert_allclose(s["numba"], s["numpy"], rtol=1e-12, atol=0)
     assert np.count_nonzero(s["numpy"] < s0) >= 5
     assert np.all(s["numpy"] <= s0)
+
+
+@pytest.mark.parametrize("rotation", ["energy", "chord"])
+def test_padded_lanes_change_no_bit(rotation):
+    """A batch of 8 points or more is factorised on lanes padded to a multiple of
+    ``ldl.LANE_BLOCK`` (copies of its first point). Each point's factors, pivots, solutions
+    (whole batch and a subset of 9 lanes) and inertia are then those of the point factorised
+    alone in a batch of exactly 16 (no padding), bit for bit: 19 points, padded to 32."""
+    from fe2_dolfinx.micro import ldl
+    net = generated(60, seed=2)
+    x = _perturbed(net, 19, 3e-4, seed=19, F=np.diag([1.02, 0.98]))
+    topo, mechs, K = _factor_pair(net, rotation, x)
+    sym = topo.ldl_symbolic
+    sym_ok = rotation == "energy"
+    lu = ldl.BatchedLDL(sym, K, 0, sym_ok)
+    assert lu.lanes == 32 and lu.Lx.shape[1] == 19
+    rhs = np.random.default_rng(4).normal(size=(19, sym.n, 3))
+    sub = [1, 2, 4, 7, 8, 11, 13, 16, 17]          # >= FEW_LANES: the vectorised solve
+    X, Xs = lu.solve(rhs), lu.solve(rhs[sub], lanes=sub)
+    for p in (0, 5, 18):
+        # point p alone, with 15 other points of the batch beside it: 16 lanes, no padding
+        rows = [p] + [q for q in range(19) if q != p][:15]
+        one = ldl.BatchedLDL(sym, K, 0, sym_ok, rows=rows)
+        assert one.lanes == 16
+        assert np.array_equal(lu.Lx[:, p], one.Lx[:, 0]) and np.array_equal(lu.D[:, p], one.D[:, 0])
+        assert lu.negative_pivots()[p] == one.negative_pivots()[0]
+        r1 = np.repeat(rhs[p:p + 1], 16, axis=0)
+        assert np.array_equal(X[p], one.solve(r1)[0])
+    assert np.array_equal(Xs, X[sub])
