@@ -80,24 +80,13 @@ def _stream_kernel():
 def _micro_kernel():
     import numpy as np
 
-    from fe2_dolfinx.micro.clean import clean_network
-    from fe2_dolfinx.micro.generate import generate_network
-    from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw
-    from fe2_dolfinx.micro.protocol import Kinematics, Want
-    from fe2_dolfinx.micro.rve import NetworkRVE
-    F0 = np.array([[1.05, 0.0], [0.0, 0.99]])
-    H0 = np.zeros((1, 2, 2, 2))
-    net, _ = clean_network(generate_network(500, 0.3, 88.0, 1), merge_tol=1e-3)
-    m = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=0.005),
-                   rotation="energy", cap="macro", averaging_length=0.1, backend="numba")
-    want = Want(tangent=True, Q=True)
-    r = m.evaluate(Kinematics(F0[None], H0), m.initial_state(1), Want(tangent=False))
-    r = m.evaluate(Kinematics(F0[None], H0), r.state, want)
+    from benchmarks._rve import F0, scene2_rve
+    from fe2_dolfinx.micro.protocol import Kinematics
+    m, state, want = scene2_rve()
     n = 30
     F = F0[None] + np.random.default_rng(1).uniform(-1e-3, 1e-3, (n, 2, 2))
-    H = np.repeat(H0, n, axis=0)
-    st = r.state.take(np.zeros(n, int))
-    kin = Kinematics(F, H)
+    kin = Kinematics(F, np.zeros((n, 2, 2, 2)))
+    st = state.take(np.zeros(n, int))
     m.evaluate(kin, st, want)
 
     def run(units):

@@ -126,19 +126,10 @@ def views_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_co
 # ---------------------------------------------------------------------- setup
 def rve_and_matrix():
     """The 500-fibril RVE, its converged state near F0, and one factorisation's arguments."""
-    from fe2_dolfinx.micro.clean import clean_network
-    from fe2_dolfinx.micro.generate import generate_network
-    from fe2_dolfinx.micro.laws import AngularSpring, ExponentialLaw
-    from fe2_dolfinx.micro.protocol import Kinematics, Want
-    from fe2_dolfinx.micro.rve import NetworkRVE
-    F0 = np.array([[1.05, 0.0], [0.0, 0.99]])
+    from benchmarks._rve import F0, scene2_rve
+    from fe2_dolfinx.micro.protocol import Kinematics
+    m, state, want = scene2_rve()
     H0 = np.zeros((1, 2, 2, 2))
-    net, _ = clean_network(generate_network(500, 0.3, 88.0, 1), merge_tol=1e-3)
-    m = NetworkRVE(net, law=ExponentialLaw(alpha=40.0, beta=6.0), angular=AngularSpring(K=0.005),
-                   rotation="energy", cap="macro", averaging_length=0.1, backend="numba")
-    want = Want(tangent=True, Q=True)
-    r = m.evaluate(Kinematics(F0[None], H0), m.initial_state(1), Want(tangent=False))
-    r = m.evaluate(Kinematics(F0[None], H0), r.state, want)
     cap = {}
     orig = ldl.BatchedLDL.__init__
 
@@ -148,10 +139,10 @@ def rve_and_matrix():
         return orig(self, sym, vals, offset, symmetric, rows, shift)
     ldl.BatchedLDL.__init__ = spy
     try:
-        m.evaluate(Kinematics(F0[None] + 1e-3, H0), r.state, want)
+        m.evaluate(Kinematics(F0[None] + 1e-3, H0), state, want)
     finally:
         ldl.BatchedLDL.__init__ = orig
-    return m, r.state, F0, H0, want, cap["args"]
+    return m, state, F0, H0, want, cap["args"]
 
 
 def factor_views(sym, V, offset):

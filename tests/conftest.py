@@ -11,6 +11,8 @@ Fixtures:
     tmp_out             an empty output folder, the same path on every rank under mpirun.
     mpi_size            the MPI world size (1 when not under mpirun), without importing mpi4py.
     comm                ``mpi4py.MPI.COMM_WORLD`` (skips if mpi4py is missing).
+    load_benchmark      ``load_benchmark(name)``: the script ``benchmarks/<name>.py`` imported
+                        as a module (the benchmarks are scripts, not a package).
 
 Markers (declared in pyproject.toml): ``slow`` (deselected by default), ``mpi`` (also run
 under ``mpirun -n 2`` by ``make test``; must pass at any rank count), ``serial`` (skipped
@@ -68,6 +70,20 @@ def pytest_collection_modifyitems(config, items):
 def pytest_report_header(config):
     return (f"fe2-dolfinx tests: python {sys.executable}, MPI ranks {mpi_world_size()} "
             f"(this is rank {mpi_world_rank()})")
+
+
+@pytest.fixture
+def load_benchmark():
+    """``load(name)`` imports ``benchmarks/<name>.py`` as the module ``name``."""
+    import importlib.util
+
+    def load(name: str):
+        path = REPO_ROOT / "benchmarks" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+    return load
 
 
 @pytest.fixture(scope="session")

@@ -1,33 +1,22 @@
 """benchmarks/bench_crossover.py: the whole network and FE² on one sample each, to 50 %."""
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 
 from fe2_dolfinx.errors import InputError
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_crossover.py"
 
-
-def _module():
-    spec = importlib.util.spec_from_file_location("bench_crossover", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_bad_areas_are_named():
+def test_bad_areas_are_named(load_benchmark):
     with pytest.raises(InputError, match=r"'2by3': expected AxB"):
-        _module().main(["--areas", "2by3", "--no-write"])
+        load_benchmark("bench_crossover").main(["--areas", "2by3", "--no-write"])
     with pytest.raises(InputError, match=r"'0x2': expected at least one"):
-        _module().main(["--areas", "0x2", "--no-write"])
+        load_benchmark("bench_crossover").main(["--areas", "0x2", "--no-write"])
 
 
-def test_one_area_both_ways(tmp_path):
+def test_one_area_both_ways(tmp_path, load_benchmark):
     """One averaging area (about 500 fibrils, 2 000 free dofs): both runs reach 50 % and the
     row's figures are finite and consistent with each other (~20 s)."""
-    r = _module().bench(1, 1, tmp_path)
+    r = load_benchmark("bench_crossover").bench(1, 1, tmp_path)
     w, f = r["whole_network"], r["fe2"]
     assert w["free_dofs"] > 1000 and w["newton_iterations"] > 0 and f["elements"] == 1
     assert f["micro_iterations"] > 0
