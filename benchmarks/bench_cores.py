@@ -32,7 +32,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
-import datetime  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
@@ -143,7 +142,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.procs < 2:
         ap.error(f"--procs: expected at least 2 processes, got {args.procs}")
-    from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info
+    from benchmarks._record import save_record
     load0 = os.getloadavg()
     rows = {}
     for k in args.kernels:
@@ -161,15 +160,7 @@ def main(argv=None) -> int:
     if "micro" in rows:
         print(f"ceiling 1 -> {args.procs} ranks, micro kernel: "
               f"{rows['micro']['throughput_ratio']:.2f} x")
-    rec = {"benchmark": "bench_cores", "date": datetime.datetime.now().isoformat(timespec="seconds"),
-           "machine": machine_info(), "git_commit": git_commit(), "git_dirty": git_dirty(),
-           "loadavg_before": load0, "loadavg_after": os.getloadavg(), "args": vars(args), "kernels": rows}
-    if not args.no_write:
-        out = ROOT / "benchmarks" / "results" / (
-            f"bench_cores-{datetime.date.today().isoformat()}{'-' + args.tag if args.tag else ''}.json")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(rec, indent=1) + "\n")
-        print(f"wrote {out.relative_to(ROOT)}")
+    save_record("bench_cores", args, load0, {"kernels": rows})
     return 0
 
 

@@ -29,8 +29,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
-import datetime  # noqa: E402
-import json  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -168,7 +166,7 @@ def main(argv=None) -> int:
         ap.error(f"--lanes/--points: expected at least {ldl.FEW_LANES} (the batched kernel's "
                  f"threshold), got {bad}")
     from fe2_dolfinx.micro.protocol import Kinematics
-    from fe2_dolfinx.provenance import git_commit, git_dirty, machine_info
+    from benchmarks._record import save_record
     load0 = os.getloadavg()
     m, state, F0, H0, want, (sym, row, offset) = rve_and_matrix()
     print(f"500-fibril RVE: n = {sym.n} free dofs, nnz(L) = {sym.nnz_L}")
@@ -219,16 +217,8 @@ def main(argv=None) -> int:
     f30 = [r for r in fac if r["lanes"] == 30]
     if f30:
         print(f"factorisation, 30 points per batch: {f30[0]['speedup']:.2f} x")
-    rec = {"benchmark": "bench_ldl", "date": datetime.datetime.now().isoformat(timespec="seconds"),
-           "machine": machine_info(), "git_commit": git_commit(), "git_dirty": git_dirty(),
-           "loadavg_before": load0, "loadavg_after": os.getloadavg(), "args": vars(args),
-           "n": int(sym.n), "nnz_L": int(sym.nnz_L), "factorisation": fac, "warm_step": warm}
-    if not args.no_write:
-        out = ROOT / "benchmarks" / "results" / (
-            f"bench_ldl-{datetime.date.today().isoformat()}{'-' + args.tag if args.tag else ''}.json")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(rec, indent=1) + "\n")
-        print(f"wrote {out.relative_to(ROOT)}")
+    save_record("bench_ldl", args, load0, {"n": int(sym.n), "nnz_L": int(sym.nnz_L),
+                                           "factorisation": fac, "warm_step": warm})
     return 0
 
 

@@ -34,8 +34,8 @@ __all__ = ["Symbolic", "BatchedLDL"]
 FEW_LANES = 8
 #: batches of FEW_LANES points or more are padded to a multiple of this many lanes (copies of
 #: the first point's matrix): the vectorised loops over points then have no scalar remainder
-#: (LLVM's vector loop takes 16 doubles per pass here; a batch of 30 ran its last 14 lanes one
-#: by one, and 32 lanes cost less than 30; benchmarks/bench_ldl.py)
+#: (LLVM's vector loop takes 16 doubles per pass here and runs the rest lane by lane: a batch of
+#: 32 cost less than one of 30; benchmarks/bench_ldl.py)
 LANE_BLOCK = 16
 
 
@@ -210,8 +210,8 @@ def _axpy(z, i, a, j, c, npts):
 
     A function of its own that takes the arrays and row indices, not the rows: LLVM then
     vectorises the loop (inline, it did not, measured), and no row view is made (a view costs a
-    reference count; at 30 points per batch the views of the row updates took a fifth of the
-    factorisation, measured with ``benchmarks/bench_ldl.py``)."""
+    reference count; at 30 points per batch the factorisation ran 1.19 x faster without them,
+    measured with ``benchmarks/bench_ldl.py``)."""
     for p in range(npts):
         z[i, p] -= a[j, p] * z[c, p]
 
@@ -479,10 +479,9 @@ class BatchedLDL:
             # point-major rows in place costs 1 ms per point in cache misses, measured)
             T = np.empty((nnz, npad))
             T[:, :npts] = vals[rows, offset:offset + nnz].T
-            T[:, npts:] = T[:, :1]
             if np.any(shift):
                 T[sym.pos_diag, :npts] += shift[None, :]
-                T[sym.pos_diag, npts:] += shift[0]
+            T[:, npts:] = T[:, :1]
             self.pivot_scale = np.abs(T[sym.pos_diag, :npts])   # (n, npts): |A_ii|, factor order
             if self.symmetric and npts >= FEW_LANES:
                 _numeric_fused(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_diag, sym.Lp,
