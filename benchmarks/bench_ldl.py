@@ -4,7 +4,7 @@ side by side in one run, per batch size.
 Usage::
 
     python benchmarks/bench_ldl.py [--lanes 8 16 30 32 60 64 128] [--repeats 7] [--points 30 60]
-                                   [--tag TAG] [--no-write]
+                                   [--split 60 30 15] [--tag TAG] [--no-write]
 
 The matrix: the free-dof stiffness of scene 2's 500-fibril RVE (energy rotation, K = 0.005)
 near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's values scaled by
@@ -16,7 +16,11 @@ near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's valu
   each; the factors compared bit for bit;
 * **warm step**, ms per point: the RVE's warm step with tangent (P, Q and the 12-column
   tangents) for ``--points`` points (the same draw as ``bench_rve.py``), with the module's
-  symmetric kernel switched between the two (all else the same), alternated, the median.
+  symmetric kernel switched between the two (all else the same), alternated, the median;
+* **batch size**: the same 60 points (F0 + a draw of |δF_ij| ≤ 1e-2, like the first sweep of
+  a load step) solved in batches of each ``--split`` size, warm step with tangent, CPU seconds
+  for all 60, the median; now, and with the baseline kernel and no padding
+  (``ldl.padded_lanes`` switched off); each relative to its first batch size.
 
 Prints a table and ``factorisation, 30 points per batch: N.NN x``; writes
 ``benchmarks/results/bench_ldl-<date>[-TAG].json`` with the machine information.
@@ -153,11 +157,53 @@ def factor_views(sym, V, offset):
     return Lx, D
 
 
+def batch_sizes(m, state, want, args) -> list:
+    """The same 60 points in batches of each ``args.split`` size, now and before (the baseline
+    kernel, no padding): CPU seconds for all 60 (medians), each relative to the first size."""
+    from benchmarks._rve import F0
+    from fe2_dolfinx.micro.protocol import Kinematics
+    n = 60
+    F = F0[None] + np.random.default_rng(1).uniform(-1e-2, 1e-2, (n, 2, 2))
+    H = np.zeros((n, 2, 2, 2))
+    st = state.take(np.zeros(n, int))
+    kernel, pad = ldl._numeric_fused, ldl.padded_lanes
+
+    def run(size):
+        c0 = time.process_time()
+        for s in range(0, n, size):
+            idx = np.arange(s, min(s + size, n))
+            m.evaluate(Kinematics(F[idx], H[idx]), st.take(idx), want)
+        return time.process_time() - c0
+    t = {(b, size): [] for b in ("now", "before") for size in args.split}
+    for _ in range(max(3, args.repeats // 2)):
+        for size in args.split:
+            for b in ("now", "before"):
+                if b == "before":
+                    ldl._numeric_fused, ldl.padded_lanes = views_fused, lambda k: k
+                try:
+                    t[b, size].append(run(size))
+                finally:
+                    ldl._numeric_fused, ldl.padded_lanes = kernel, pad
+    rows = []
+    for size in args.split:
+        row = {"batch": size}
+        for b in ("now", "before"):
+            row[f"{b}_s"] = statistics.median(t[b, size])
+            row[f"{b}_relative"] = row[f"{b}_s"] / statistics.median(t[b, args.split[0]])
+        rows.append(row)
+        print(f"  60 points in batches of {size:3d}: now {row['now_s']:.2f} s "
+              f"({row['now_relative']:.2f} x), before {row['before_s']:.2f} s "
+              f"({row['before_relative']:.2f} x)", flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--lanes", type=int, nargs="+", default=[8, 15, 16, 30, 32, 45, 60, 64, 128])
     ap.add_argument("--points", type=int, nargs="+", default=[30, 60])
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--split", type=int, nargs="*", default=[60, 30, 15],
+                    help="batch sizes for the same 60 points (none: skip that part)")
     ap.add_argument("--tag", default="")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
@@ -165,6 +211,9 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"--lanes/--points: expected at least {ldl.FEW_LANES} (the batched kernel's "
                  f"threshold), got {bad}")
+    if any(not 1 <= n <= 60 for n in args.split):
+        ap.error(f"--split: expected batch sizes in [1, 60] (of the same 60 points), got "
+                 f"{args.split}")
     from fe2_dolfinx.micro.protocol import Kinematics
     from benchmarks._record import save_record
     load0 = os.getloadavg()
@@ -214,11 +263,13 @@ def main(argv=None) -> int:
         print(f"  warm step with tangent, {n:4d} points: {row_['ms_per_point_views']:.2f} -> "
               f"{row_['ms_per_point']:.2f} ms per point ({row_['speedup']:.2f} x), same P "
               f"{row_['same_P']}", flush=True)
+    split = batch_sizes(m, state, want, args) if args.split else []
     f30 = [r for r in fac if r["lanes"] == 30]
     if f30:
         print(f"factorisation, 30 points per batch: {f30[0]['speedup']:.2f} x")
     save_record("bench_ldl", args, load0, {"n": int(sym.n), "nnz_L": int(sym.nnz_L),
-                                           "factorisation": fac, "warm_step": warm})
+                                           "factorisation": fac, "warm_step": warm,
+                                           "batch_size": split})
     return 0
 
 
