@@ -3,8 +3,8 @@ side by side in one run, per batch size.
 
 Usage::
 
-    python benchmarks/bench_ldl.py [--lanes 8 16 30 32 60 64 128] [--repeats 7] [--points 30 60]
-                                   [--split 60 30 15] [--tag TAG] [--no-write]
+    python benchmarks/bench_ldl.py [--lanes 8 16 30 32 60 64 128] [--few 1 2 4 7] [--repeats 7]
+                                   [--points 30 60] [--split 60 30 15] [--tag TAG] [--no-write]
 
 The matrix: the free-dof stiffness of scene 2's 500-fibril RVE (energy rotation, K = 0.005)
 near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's values scaled by
@@ -14,6 +14,10 @@ near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's valu
   2-D arrays and row indices) against the kernel it replaced (each row update made row views,
   kept here as the baseline), alternated A, B, A, B ... ``--repeats`` times, the minimum of
   each; the factors compared bit for bit;
+* **few points** (``--few``, batches below ``ldl.FEW_LANES``), ms per point: ``BatchedLDL``
+  as it is (one point at a time on its contiguous data, the scalar fused kernel) against the
+  loops over few points it replaced (``ldl._numeric`` on the entry-major copy), alternated,
+  the minimum of each; the factors compared bit for bit;
 * **warm step**, ms per point: the RVE's warm step with tangent (P, Q and the 12-column
   tangents) for ``--points`` points (the same draw as ``bench_rve.py``), with the module's
   symmetric kernel switched between the two (all else the same), alternated, the median;
@@ -157,6 +161,46 @@ def factor_views(sym, V, offset):
     return Lx, D
 
 
+def factor_loops(sym, V, offset):
+    """Below FEW_LANES as before: the entry-major copy, then ``ldl._numeric``'s loops over few
+    points (the lane loop outside each column's entries)."""
+    npts = V.shape[0]
+    Lx, D = np.empty((sym.nnz_L, npts)), np.empty((sym.n, npts))
+    Dinv, sing = np.empty((sym.n, npts)), np.zeros(npts, np.bool_)
+    T = np.ascontiguousarray(V[:, offset:offset + sym.n_data].T)
+    np.abs(T[sym.pos_diag])
+    ldl._numeric(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp,
+                 sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot, True, Lx, Lx, D, Dinv,
+                 sing)
+    return Lx, D
+
+
+def few_points(sym, row, offset, rng, args) -> list:
+    """Batches below FEW_LANES (a hard point's last iterations run alone): ``BatchedLDL`` as
+    it is (each point's data contiguous, the scalar fused kernel) against the loops over few
+    points it replaced, alternated, the minimum of each; the factors compared bit for bit."""
+    out = []
+    for n in args.few:
+        V = np.repeat(row, n, axis=0) * (1.0 + 1e-3 * rng.random((n, 1)))
+        new, old = ldl.BatchedLDL(sym, V, offset), factor_loops(sym, V, offset)   # compile
+        same = bool(np.array_equal(new.Lx, old[0]) and np.array_equal(new.D, old[1]))
+        tn, to = [], []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            ldl.BatchedLDL(sym, V, offset)
+            tn.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            factor_loops(sym, V, offset)
+            to.append(time.perf_counter() - t)
+        r = {"lanes": n, "ms_per_point": 1e3 * min(tn) / n, "ms_per_point_loops": 1e3 * min(to) / n,
+             "speedup": min(to) / min(tn), "same_bits": same}
+        out.append(r)
+        print(f"  few points, {n:4d} lanes: {r['ms_per_point_loops']:.3f} -> "
+              f"{r['ms_per_point']:.3f} ms per point ({r['speedup']:.2f} x), same bits "
+              f"{same}", flush=True)
+    return out
+
+
 def batch_sizes(m, state, want, args) -> list:
     """The same 60 points in batches of each ``args.split`` size, now and before (the baseline
     kernel, no padding): CPU seconds for all 60 (medians), each relative to the first size."""
@@ -200,6 +244,8 @@ def batch_sizes(m, state, want, args) -> list:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--lanes", type=int, nargs="+", default=[8, 15, 16, 30, 32, 45, 60, 64, 128])
+    ap.add_argument("--few", type=int, nargs="*", default=[1, 2, 4, 7],
+                    help="batch sizes below FEW_LANES for the few-points part (none: skip)")
     ap.add_argument("--points", type=int, nargs="+", default=[30, 60])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--split", type=int, nargs="*", default=[60, 30, 15],
@@ -211,6 +257,9 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"--lanes/--points: expected at least {ldl.FEW_LANES} (the batched kernel's "
                  f"threshold), got {bad}")
+    if any(not 1 <= n < ldl.FEW_LANES for n in args.few):
+        ap.error(f"--few: expected batch sizes in [1, {ldl.FEW_LANES - 1}] (below the batched "
+                 f"kernel's threshold), got {args.few}")
     if any(not 1 <= n <= 60 for n in args.split):
         ap.error(f"--split: expected batch sizes in [1, 60] (of the same 60 points), got "
                  f"{args.split}")
@@ -240,6 +289,7 @@ def main(argv=None) -> int:
         print(f"  factorisation, {n:4d} lanes: {row_['ms_per_point_views']:.3f} -> "
               f"{row_['ms_per_point']:.3f} ms per point ({row_['speedup']:.2f} x), same bits "
               f"{same}", flush=True)
+    few = few_points(sym, row, offset, rng, args)
     warm = []
     current = ldl._numeric_fused
     for n in args.points:
@@ -268,7 +318,8 @@ def main(argv=None) -> int:
     if f30:
         print(f"factorisation, 30 points per batch: {f30[0]['speedup']:.2f} x")
     save_record("bench_ldl", args, load0, {"n": int(sym.n), "nnz_L": int(sym.nnz_L),
-                                           "factorisation": fac, "warm_step": warm,
+                                           "factorisation": fac, "few_points": few,
+                                           "warm_step": warm,
                                            "batch_size": split})
     return 0
 

@@ -393,6 +393,160 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
 
 
 @njit(cache=True)
+def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot,
+               run_len, z, Lx, D, Dinv):
+    """LDLᵀ of one symmetric matrix, scalar: T (n_data,) its data; z (n,) zeros (left zero);
+    Lx (nnz_L,), D, Dinv (n,) outputs. The supernode runs fused as in :func:`_numeric_fused`,
+    each column's entries held in registers; the operations and their order are those of
+    :func:`_numeric`'s loops for few points (the same bits, tested). Returns True where a
+    pivot is exactly zero."""
+    n = D.shape[0]
+    sing = False
+    for k in range(n):
+        for e in range(up_ptr[k], up_ptr[k + 1]):
+            z[up_idx[e]] = T[pos_up[e]]
+        dk = T[pos_diag[k]]
+        s = sched_ptr[k]
+        while s < sched_ptr[k + 1]:
+            w = run_len[s]
+            a0 = sched_col[s]
+            a1 = a0 + w - 1
+            for i in range(w):                  # inside the run: rows a0 + 1 .. a1
+                c = a0 + i
+                zc = z[c]
+                for r in range(1, a1 - c + 1):
+                    z[c + r] -= Lx[Lp[c] + r - 1] * zc
+            nsh = sched_slot[s + w - 1] - Lp[a1]    # shared rows below the run, above row k
+            r0 = Lp[a1]
+            i = 0
+            while i + 4 <= w:
+                c = a0 + i
+                b0 = Lp[c] + a1 - c
+                b1 = Lp[c + 1] + a1 - c - 1
+                b2 = Lp[c + 2] + a1 - c - 2
+                b3 = Lp[c + 3] + a1 - c - 3
+                z0, z1, z2, z3 = z[c], z[c + 1], z[c + 2], z[c + 3]
+                for t in range(nsh):
+                    ii = Li[r0 + t]
+                    z[ii] = (z[ii] - Lx[b0 + t] * z0 - Lx[b1 + t] * z1 - Lx[b2 + t] * z2
+                             - Lx[b3 + t] * z3)
+                i += 4
+            if i + 2 <= w:
+                c = a0 + i
+                b0 = Lp[c] + a1 - c
+                b1 = Lp[c + 1] + a1 - c - 1
+                z0, z1 = z[c], z[c + 1]
+                for t in range(nsh):
+                    ii = Li[r0 + t]
+                    z[ii] = z[ii] - Lx[b0 + t] * z0 - Lx[b1 + t] * z1
+                i += 2
+            if i < w:
+                c = a0 + i
+                b0 = Lp[c] + a1 - c
+                z0 = z[c]
+                for t in range(nsh):
+                    z[Li[r0 + t]] -= Lx[b0 + t] * z0
+            for i in range(w):
+                c = a0 + i
+                zc = z[c]
+                v = zc * Dinv[c]
+                Lx[sched_slot[s + i]] = v
+                dk -= zc * v
+                z[c] = 0.0
+            s += w
+        D[k] = dk
+        if dk == 0.0:
+            sing = True
+            Dinv[k] = 0.0
+        else:
+            Dinv[k] = 1.0 / dk
+    return sing
+
+
+@njit(cache=True)
+def _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sched_col,
+             sched_slot, z, w, Lx, Ux, D, Dinv):
+    """L D U of one matrix of symmetric pattern, scalar, column by column (the operations and
+    order of :func:`_numeric`'s loops for few points): z, w (n,) zeros; Lx, Ux (nnz_L,), D,
+    Dinv (n,) outputs. Returns True where a pivot is exactly zero."""
+    n = D.shape[0]
+    sing = False
+    for k in range(n):
+        for e in range(up_ptr[k], up_ptr[k + 1]):
+            z[up_idx[e]] = T[pos_up[e]]
+            w[up_idx[e]] = T[pos_lo[e]]
+        dk = T[pos_diag[k]]
+        for s in range(sched_ptr[k], sched_ptr[k + 1]):
+            c = sched_col[s]
+            slot = sched_slot[s]
+            zc = z[c]
+            for j in range(Lp[c], slot):
+                z[Li[j]] -= Lx[j] * zc
+            wc = w[c]
+            for j in range(Lp[c], slot):
+                w[Li[j]] -= Ux[j] * wc
+            u = zc * Dinv[c]
+            Ux[slot] = u
+            Lx[slot] = wc * Dinv[c]
+            dk -= wc * u
+            w[c] = 0.0
+            z[c] = 0.0
+        D[k] = dk
+        if dk == 0.0:
+            sing = True
+            Dinv[k] = 0.0
+        else:
+            Dinv[k] = 1.0 / dk
+    return sing
+
+
+@njit(cache=True)
+def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li,
+                   sched_ptr, sched_col, sched_slot, run_len, symmetric, Lx, Ux, D, Dinv,
+                   singular, pivot_scale):
+    """:func:`_numeric` for a few points, one point at a time with the scalar kernels
+    (:func:`_one_fused`, :func:`_one_ldu`) on a contiguous copy of each point's row of the
+    point-major ``vals`` (its ``nd`` data from ``offset``, ``shift[p]`` added to the diagonal where
+    nonzero); the factors are written to the (entry, point) outputs, the |diagonal| to
+    ``pivot_scale`` (n, npts). About 2.5 x faster per point than the loops over points below
+    FEW_LANES (500 fibrils, measured with ``benchmarks/bench_ldl.py``): the data of one point
+    are contiguous and the supernode runs are fused."""
+    n = D.shape[0]
+    nnz = Lx.shape[0]
+    T = np.empty(nd)
+    z = np.zeros(n)
+    wz = np.zeros(n)
+    lx = np.empty(nnz)
+    ux = np.empty(nnz)
+    d = np.empty(n)
+    dinv = np.empty(n)
+    for p in range(rows.shape[0]):
+        row = rows[p]
+        for e in range(nd):
+            T[e] = vals[row, offset + e]
+        if shift[p] != 0.0:
+            for i in range(n):
+                T[pos_diag[i]] += shift[p]
+        for i in range(n):
+            pivot_scale[i, p] = abs(T[pos_diag[i]])
+        if symmetric:
+            sg = _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col,
+                            sched_slot, run_len, z, lx, d, dinv)
+        else:
+            sg = _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr,
+                          sched_col, sched_slot, z, wz, lx, ux, d, dinv)
+        singular[p] = sg
+        for j in range(nnz):
+            Lx[j, p] = lx[j]
+        if not symmetric:
+            for j in range(nnz):
+                Ux[j, p] = ux[j]
+        for i in range(n):
+            D[i, p] = d[i]
+            Dinv[i, p] = dinv[i]
+
+
+@njit(cache=True)
 def _solve(q, Lp, Li, Lx, Ux, Dinv, rhs, out):
     """Solve for every point of the factorisation: rhs, out (k, n, m) in the original
     (unpermuted) order; Lx, Ux (nnz_L, k), Dinv (n, k)."""
@@ -473,7 +627,15 @@ class BatchedLDL:
         self._D = np.empty((sym.n, npad))
         self._Dinv = np.empty((sym.n, npad))
         singular = np.zeros(npad, np.bool_)
-        if npts and sym.n:
+        if 0 < npts < FEW_LANES and sym.n:
+            # few points: one at a time, each point's data contiguous (no entry-major copy)
+            self.pivot_scale = np.empty((sym.n, npts))
+            _numeric_lanes(vals, rows, offset, sym.n_data, shift, sym.up_ptr, sym.up_idx,
+                           sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li,
+                           sym.sched_ptr, sym.sched_col, sym.sched_slot, sym.run_len,
+                           self.symmetric, self._Lx, self._Ux, self._D, self._Dinv, singular,
+                           self.pivot_scale)
+        elif npts and sym.n:
             nnz = sym.n_data
             # the points' data entry-major (one copy, 0.08 ms per 500-fibril point: reading the
             # point-major rows in place costs 1 ms per point in cache misses, measured)
@@ -483,7 +645,7 @@ class BatchedLDL:
                 T[sym.pos_diag, :npts] += shift[None, :]
             T[:, npts:] = T[:, :1]
             self.pivot_scale = np.abs(T[sym.pos_diag, :npts])   # (n, npts): |A_ii|, factor order
-            if self.symmetric and npts >= FEW_LANES:
+            if self.symmetric:
                 _numeric_fused(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_diag, sym.Lp,
                                sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot,
                                sym.run_len, self._Lx, self._D, self._Dinv, singular)

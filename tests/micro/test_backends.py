@@ -186,6 +186,45 @@ def test_fused_factorisation_is_the_column_by_column_one():
     assert not sing.any() and not lu.singular.any()
 
 
+@pytest.mark.parametrize("rotation", ["energy", "chord"])
+def test_few_points_kernel_is_the_loop_one(rotation):
+    """Below FEW_LANES points a batch is factorised one point at a time by the scalar kernels
+    (``ldl._numeric_lanes``: the fused LDLᵀ, or the LDU, on each point's contiguous data); the
+    factors, pivots, their scale and the singular flags must be bitwise those of the loops over
+    few points in ``ldl._numeric`` (the same operations in the same order), with a shift on
+    some points and one exactly singular point among the rows taken."""
+    from fe2_dolfinx.micro import ldl
+    net = generated(60, seed=2)
+    x = _perturbed(net, 9, 3e-4, seed=9, F=np.diag([1.02, 0.98]))
+    topo, mechs, K = _factor_pair(net, rotation, x)
+    sym = topo.ldl_symbolic
+    symmetric = rotation == "energy"
+    if symmetric:
+        assert np.max(sym.run_len) >= 4              # the fused runs of four columns are used
+    b = topo.blocks["ii"]
+    r = np.repeat(np.arange(topo.nf), np.diff(b["indptr"]))
+    K[4, (r == 7) | (b["indices"] == 7)] = 0.0       # point 4: row and column 7 zero
+    for rows in ([3], [4, 0], [8, 1, 4, 6, 2, 5, 0]):
+        rows = np.array(rows)
+        assert len(rows) < ldl.FEW_LANES
+        shift = np.where(np.arange(len(rows)) % 2 == 1, 0.37, 0.0)
+        lu = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows, shift=shift)
+        T = np.ascontiguousarray(K[rows, :sym.n_data].T)
+        T[sym.pos_diag] += shift[None, :]
+        k = len(rows)
+        Lx, Ux = np.empty((sym.nnz_L, k)), np.empty((sym.nnz_L, k))
+        D, Dinv, sing = np.empty((sym.n, k)), np.empty((sym.n, k)), np.zeros(k, np.bool_)
+        ldl._numeric(T, sym.up_ptr, sym.up_idx, sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp,
+                     sym.Li, sym.sched_ptr, sym.sched_col, sym.sched_slot, symmetric, Lx,
+                     Lx if symmetric else Ux, D, Dinv, sing)
+        assert np.array_equal(lu.singular, sing) and sing.any() == (4 in rows)
+        same = lambda a, b: np.array_equal(a, b, equal_nan=True)    # noqa: E731
+        assert same(lu.Lx, Lx) and same(lu.D, D) and same(lu.Dinv, Dinv)
+        if not symmetric:
+            assert same(lu.Ux, Ux)
+        assert np.array_equal(lu.pivot_scale, np.abs(T[sym.pos_diag]))
+
+
 def test_a_singular_point_marks_only_itself():
     """An exactly singular matrix in the batch (a zero row and column) is reported for that
     point alone; the others are solved as if it were absent, in both backends."""
