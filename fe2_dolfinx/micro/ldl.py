@@ -596,6 +596,56 @@ def _solve(q, Lp, Li, Lx, Ux, Dinv, rhs, out):
                 out[p, qi, r] = y[i, r, p]
 
 
+@njit(cache=True)
+def _solve_lanes(q, Lp, Li, Lx, Ux, Dinv, lanes, rhs, out):
+    """:func:`_solve` for a few points, one at a time: point p of rhs, out (k, n, m) with the
+    factors of lane ``lanes[p]`` (no copy of the factors), its right-hand sides contiguous
+    (n, m), so that the innermost loop runs over them. The operations and their order are
+    those of :func:`_solve`'s loops for few points (the same bits, tested)."""
+    n = Dinv.shape[0]
+    m = rhs.shape[2]
+    y = np.empty((n, m))
+    for p in range(lanes.shape[0]):
+        lane = lanes[p]
+        for i in range(n):
+            qi = q[i]
+            for r in range(m):
+                y[i, r] = rhs[p, qi, r]
+        if m == 1:          # one right-hand side: column c's value held in a register
+            for c in range(n):
+                yc = y[c, 0]
+                for j in range(Lp[c], Lp[c + 1]):
+                    y[Li[j], 0] -= Lx[j, lane] * yc
+            for i in range(n):
+                y[i, 0] *= Dinv[i, lane]
+            for c in range(n - 1, -1, -1):
+                acc = y[c, 0]
+                for j in range(Lp[c], Lp[c + 1]):
+                    acc -= Ux[j, lane] * y[Li[j], 0]
+                y[c, 0] = acc
+        else:               # several: the loop over them innermost (contiguous)
+            for c in range(n):
+                for j in range(Lp[c], Lp[c + 1]):
+                    i = Li[j]
+                    a = Lx[j, lane]
+                    for r in range(m):
+                        y[i, r] -= a * y[c, r]
+            for i in range(n):
+                d = Dinv[i, lane]
+                for r in range(m):
+                    y[i, r] *= d
+            for c in range(n - 1, -1, -1):
+                for j in range(Lp[c], Lp[c + 1]):
+                    i = Li[j]
+                    u = Ux[j, lane]
+                    for r in range(m):
+                        y[c, r] -= u * y[i, r]
+        for i in range(n):
+            qi = q[i]
+            for r in range(m):
+                out[p, qi, r] = y[i, r]
+
+
 class BatchedLDL:
     """The factorisations of many points' matrices of one pattern (see the module docstring).
 
@@ -663,6 +713,18 @@ class BatchedLDL:
     def solve(self, rhs: np.ndarray, lanes=None) -> np.ndarray:
         """Solve A x = rhs for the points ``lanes`` (default all): rhs (k, n) or (k, n, m)."""
         shape = rhs.shape
+        k = self.npts if lanes is None else len(lanes)
+        if k < FEW_LANES:       # one point at a time, on the factors in place
+            sel = (np.arange(k, dtype=np.int64) if lanes is None
+                   else np.ascontiguousarray(lanes, dtype=np.int64))
+            m = 1 if rhs.ndim == 2 else rhs.shape[2]
+            r = np.ascontiguousarray(rhs.reshape(k, self.n, m), dtype=np.float64)
+            out = np.empty_like(r)
+            if self.n and k:
+                _solve_lanes(self.sym.q, self.sym.Lp, self.sym.Li, self._Lx, self._Ux,
+                             self._Dinv, sel, r, out)
+            out[self.singular[sel]] = np.nan
+            return out.reshape(shape)
         if lanes is None or (len(lanes) == self.npts and np.array_equal(lanes, np.arange(self.npts))):
             lanes = slice(None)
             Lx, Ux, Dinv = self._Lx, self._Ux, self._Dinv

@@ -223,6 +223,29 @@ def test_few_points_kernel_is_the_loop_one(rotation):
         if not symmetric:
             assert same(lu.Ux, Ux)
         assert np.array_equal(lu.pivot_scale, np.abs(T[sym.pos_diag]))
+        _check_few_solves(lu, sym, np.arange(k), k)
+    # a few lanes of a batch of 9 (the vectorised factorisation; the solves one at a time)
+    lu = ldl.BatchedLDL(sym, K, 0, symmetric, rows=np.array([0, 1, 2, 3, 5, 6, 7, 8, 4]))
+    _check_few_solves(lu, sym, np.array([7, 2, 8, 5]), 4)
+
+
+def _check_few_solves(lu, sym, lanes, k):
+    """Below FEW_LANES right-hand sides the solves run one point at a time on the factors in
+    place (``ldl._solve_lanes``): bitwise the loops over few points of ``ldl._solve`` on the
+    lanes' copied factors, for one and for three right-hand sides (NaN for a singular point)."""
+    from fe2_dolfinx.micro import ldl
+    rng = np.random.default_rng(k)
+    sel = lanes if len(lanes) < lu.npts or lu.npts >= ldl.FEW_LANES else None
+    for m in (1, 3):
+        rhs = rng.standard_normal((k, sym.n, m))
+        got = lu.solve(rhs if m > 1 else rhs[..., 0], sel)
+        Lx = np.ascontiguousarray(lu.Lx[:, lanes])
+        Ux = np.ascontiguousarray(lu.Ux[:, lanes])
+        Dinv = np.ascontiguousarray(lu.Dinv[:, lanes])
+        ref = np.empty_like(rhs)
+        ldl._solve(sym.q, sym.Lp, sym.Li, Lx, Ux, Dinv, rhs, ref)
+        ref[lu.singular[lanes]] = np.nan
+        assert np.array_equal(got.reshape(ref.shape), ref, equal_nan=True)
 
 
 def test_a_singular_point_marks_only_itself():
