@@ -139,10 +139,10 @@ def rve_and_matrix():
     cap = {}
     orig = ldl.BatchedLDL.__init__
 
-    def spy(self, sym, vals, offset=0, symmetric=True, rows=None, shift=None):
+    def spy(self, sym, vals, offset=0, symmetric=True, rows=None, shift=None, **kw):
         if symmetric and "args" not in cap:
             cap["args"] = (sym, np.array(vals[:1]), offset)
-        return orig(self, sym, vals, offset, symmetric, rows, shift)
+        return orig(self, sym, vals, offset, symmetric, rows, shift, **kw)
     ldl.BatchedLDL.__init__ = spy
     try:
         m.evaluate(Kinematics(F0[None] + 1e-3, H0), state, want)

@@ -18,16 +18,18 @@ separates that cost from the two processes slowing each other:
 2. **Replay**, one process, one core: each sweep (a call of more than one point) is solved
    **whole** (one batch, as on one rank) and in **halves** (its points split in two by index,
    one batch each, one after the other: the two ranks' work without their contention), with
-   the kernels **now** and **before** (``ldl.BatchedLDL`` for fewer than ``ldl.FEW_LANES``
-   points as it was: the entry-major copy and the loops over few points of ``ldl._numeric``;
-   the solves on the lanes' copied factors by ``ldl._solve``; the same bits, tested). The four
-   are alternated per sweep (the order reversed every other sweep); wall seconds
+   the kernels **now**, **nostop** (the shift search factorising every try to the end:
+   ``equilibrium.SHIFT_SEARCH_STOPS`` off) and **before** (that, and ``ldl.BatchedLDL`` for
+   fewer than ``ldl.FEW_LANES`` points as it was: the entry-major copy and the loops over few
+   points of ``ldl._numeric``; the solves on the lanes' copied factors by ``ldl._solve``; the
+   same bits, tested). The six are alternated per sweep (the order reversed every other
+   sweep); wall seconds
    (``time.perf_counter``) summed over the sweeps, the minimum over ``--repeats``.
 3. The factorisation's seconds by the number of points factorised together (now, whole and
    halves): where the tail's cost sits.
 
-Prints ``halves / whole: N.NN x`` (the cost of splitting a sweep, now), ``before / now`` for each
-split, and the factorisation table; writes ``benchmarks/results/bench_sweeps-<date>[-TAG].json``
+Prints ``halves / whole: N.NN x`` (the cost of splitting a sweep, now), ``nostop / now`` and
+``before / now`` for each split, and the factorisation table; writes ``benchmarks/results/bench_sweeps-<date>[-TAG].json``
 with the machine information.
 """
 from __future__ import annotations
@@ -56,9 +58,9 @@ LANE_BINS = (1, 2, 3, 7, 16, 32, 64, 128, 256)
 # ---------------------------------------------------------------------- the kernels before
 def _numeric_lanes_before(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo,
                           pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot, run_len, symmetric,
-                          Lx, Ux, D, Dinv, singular, pivot_scale):
+                          stop_tol, Lx, Ux, D, Dinv, singular, stopped, pivot_scale):
     """``ldl._numeric_lanes``'s arguments, the work as before: the entry-major copy, then the
-    loops over few points of ``ldl._numeric``."""
+    loops over few points of ``ldl._numeric`` to the end (no stop at a non-positive pivot)."""
     from fe2_dolfinx.micro import ldl
     T = np.ascontiguousarray(vals[rows, offset:offset + nd].T)
     if np.any(shift):
@@ -76,22 +78,32 @@ def _solve_lanes_before(q, Lp, Li, Lx, Ux, Dinv, lanes, rhs, out):
                np.ascontiguousarray(Dinv[:, lanes]), rhs, out)
 
 
+#: the kernel variants: as they are; the shift search factorising to the end
+#: (``equilibrium.SHIFT_SEARCH_STOPS`` off); and the few-points kernels as before as well
+KERNELS = ("now", "nostop", "before")
+
+
 class Kernels:
-    """Switch ``micro.ldl``'s few-points kernels between now and before (a context)."""
+    """Switch ``micro.ldl``'s few-points kernels and the shift search's stop between the
+    variants of :data:`KERNELS` (a context)."""
 
     def __init__(self, which: str):
+        if which not in KERNELS:
+            raise ValueError(f"kernels: expected one of {KERNELS}, got {which!r}")
         self.which = which
 
     def __enter__(self):
-        from fe2_dolfinx.micro import ldl
-        self.saved = ldl._numeric_lanes, ldl._solve_lanes
+        from fe2_dolfinx.micro import equilibrium, ldl
+        self.saved = ldl._numeric_lanes, ldl._solve_lanes, equilibrium.SHIFT_SEARCH_STOPS
+        if self.which in ("nostop", "before"):
+            equilibrium.SHIFT_SEARCH_STOPS = False
         if self.which == "before":
             ldl._numeric_lanes, ldl._solve_lanes = _numeric_lanes_before, _solve_lanes_before
         return self
 
     def __exit__(self, *exc):
-        from fe2_dolfinx.micro import ldl
-        ldl._numeric_lanes, ldl._solve_lanes = self.saved
+        from fe2_dolfinx.micro import equilibrium, ldl
+        ldl._numeric_lanes, ldl._solve_lanes, equilibrium.SHIFT_SEARCH_STOPS = self.saved
         return False
 
 
@@ -141,7 +153,7 @@ def replay(model, calls, repeats: int) -> dict:
     seconds by points factorised together (now)."""
     from fe2_dolfinx.micro import ldl
     sweeps = [k for k, c in enumerate(calls) if c["kin"].n > 1]
-    variants = [(k, s) for k in ("now", "before") for s in ("whole", "halves")]
+    variants = [(k, s) for k in KERNELS for s in ("whole", "halves")]
     secs = {v: np.full(len(sweeps), np.inf) for v in variants}
     fac = collections.defaultdict(lambda: [0, 0.0])
     orig = ldl.BatchedLDL.__init__
@@ -204,14 +216,17 @@ def main(argv=None) -> int:
           flush=True)
     rep = replay(model, calls, args.repeats)
     tot = {f"{a}_{b}": float(np.sum(v)) for (a, b), v in rep["seconds"].items()}
-    split_now = tot["now_halves"] / tot["now_whole"]
-    split_before = tot["before_halves"] / tot["before_whole"]
-    print(f"summed over {len(rep['sweeps'])} sweeps: now whole {tot['now_whole']:.1f} s, halves "
-          f"{tot['now_halves']:.1f} s; before whole {tot['before_whole']:.1f} s, halves "
-          f"{tot['before_halves']:.1f} s")
-    print(f"halves / whole: {split_now:.2f} x (before: {split_before:.2f} x)")
-    print(f"before / now: whole {tot['before_whole'] / tot['now_whole']:.2f} x, halves "
-          f"{tot['before_halves'] / tot['now_halves']:.2f} x")
+    split = {k: tot[f"{k}_halves"] / tot[f"{k}_whole"] for k in KERNELS}
+    ratios = {f"{k}_over_now": {s: tot[f"{k}_{s}"] / tot[f"now_{s}"] for s in ("whole", "halves")}
+              for k in KERNELS[1:]}
+    print(f"summed over {len(rep['sweeps'])} sweeps: "
+          + "; ".join(f"{k} whole {tot[k + '_whole']:.1f} s, halves {tot[k + '_halves']:.1f} s"
+                      for k in KERNELS))
+    print(f"halves / whole: {split['now']:.2f} x ("
+          + ", ".join(f"{k}: {split[k]:.2f} x" for k in KERNELS[1:]) + ")")
+    for k in KERNELS[1:]:
+        r = ratios[f"{k}_over_now"]
+        print(f"{k} / now: whole {r['whole']:.2f} x, halves {r['halves']:.2f} x")
     table = []
     for (split, b), (count, s) in sorted(rep["factorisation"].items(), key=lambda kv: kv[0][1]):
         table.append({"split": split, "points_at_most": b, "calls": count, "seconds": s})
@@ -229,10 +244,7 @@ def main(argv=None) -> int:
                     "iterations_sum": int(calls[k]["iterations"].sum()),
                     **{f"{a}_{b}_s": float(v[j]) for (a, b), v in rep["seconds"].items()}}
                    for j, k in enumerate(rep["sweeps"])],
-        "totals_s": tot, "halves_over_whole": split_now,
-        "halves_over_whole_before": split_before,
-        "before_over_now": {"whole": tot["before_whole"] / tot["now_whole"],
-                            "halves": tot["before_halves"] / tot["now_halves"]},
+        "totals_s": tot, "halves_over_whole": split, **ratios,
         "factorisation_by_points": table})
     return 0
 

@@ -417,7 +417,7 @@ class NetworkMechanics:
             out["dg_dcap"] = self.dg_dcap(x, cap)
         return out
 
-    def factorize(self, vals: np.ndarray, rows=None, shift=None):
+    def factorize(self, vals: np.ndarray, rows=None, shift=None, stop_tol: float = 0.0):
         """Factorisations of the ii blocks of many points (one batch).
 
         Args:
@@ -425,6 +425,10 @@ class NetworkMechanics:
                 the full stiffness data K (·, nnz_K), of which the rows ``rows`` are factorised
                 (the compiled backend reads them in place, without a copy).
             shift: (k,) added to each point's diagonal (default none).
+            stop_tol: > 0 where only positive definiteness is asked: the compiled backend may
+                stop a point's factorisation at its first pivot D_k ≤ stop_tol |A_kk| (see
+                :class:`~.ldl.BatchedLDL`; its ``negative_pivots`` is then −1); the reference
+                ignores it.
 
         Returns:
             an object with ``solve(rhs, lanes=None)`` (rhs (k', nf) or (k', nf, m) for the
@@ -437,7 +441,8 @@ class NetworkMechanics:
         if self.compiled:
             from .ldl import BatchedLDL
             off = 0 if rows is None else topo.k_offsets["ii"][0]
-            return BatchedLDL(topo.ldl_symbolic, vals, off, symmetric, rows=rows, shift=shift)
+            return BatchedLDL(topo.ldl_symbolic, vals, off, symmetric, rows=rows, shift=shift,
+                              stop_tol=stop_tol)
         if rows is not None:
             vals = vals[rows, topo.kslice("ii")]
         if shift is not None:
@@ -783,6 +788,12 @@ def _factorize(A, diag_pivot_thresh: float = DIAG_PIVOT_THRESH, order: str = "MM
 #: step of a stable point (2400 iterations, failed; with this test: 25 iterations, stable;
 #: docs/theory.md §6)
 PIVOT_TOL = 1e-11
+#: the shift search (:func:`_shifted_directions`) needs only whether K_ii + μ k I is positive
+#: definite: a batch of few points stops a point's factorisation at its first non-positive
+#: pivot (the same verdicts; a sweep's slowest points fail about every other try, and the
+#: first such pivot comes after a median 0.04 % of the factorisation's work, measured on
+#: scene 2's 500-fibril RVE). False: factorise to the end (``benchmarks/bench_sweeps.py``).
+SHIFT_SEARCH_STOPS = True
 
 
 def _negative_pivots(lu, n_blocks: int, nf: int, diag=None) -> np.ndarray:
@@ -1204,7 +1215,8 @@ def _shifted_directions(mech, K, g, active, mu, kscale, opts, factors=None, firs
     for _ in range(30):
         if len(todo) == 0:
             break
-        lu = mech.factorize(K, rows=active[todo], shift=mu[active[todo]] * kscale)
+        lu = mech.factorize(K, rows=active[todo], shift=mu[active[todo]] * kscale,
+                            stop_tol=PIVOT_TOL if SHIFT_SEARCH_STOPS else 0.0)
         neg = lu.negative_pivots()
         nfact += 1
         pd = neg == 0

@@ -394,14 +394,17 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
 
 @njit(cache=True)
 def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot,
-               run_len, z, Lx, D, Dinv):
+               run_len, stop_tol, z, Lx, D, Dinv):
     """LDLᵀ of one symmetric matrix, scalar: T (n_data,) its data; z (n,) zeros (left zero);
     Lx (nnz_L,), D, Dinv (n,) outputs. The supernode runs fused as in :func:`_numeric_fused`,
     each column's entries held in registers; the operations and their order are those of
-    :func:`_numeric`'s loops for few points (the same bits, tested). Returns True where a
-    pivot is exactly zero."""
+    :func:`_numeric`'s loops for few points (the same bits, tested).
+
+    ``stop_tol`` > 0: stop at the first pivot D_k ≤ stop_tol |A_kk| (the matrix is not
+    positive definite; the rows from k on are left undefined, z is zeroed). Returns 0, 1 where
+    a pivot is exactly zero, 2 where it stopped."""
     n = D.shape[0]
-    sing = False
+    sing = 0
     for k in range(n):
         for e in range(up_ptr[k], up_ptr[k + 1]):
             z[up_idx[e]] = T[pos_up[e]]
@@ -455,8 +458,12 @@ def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col
                 z[c] = 0.0
             s += w
         D[k] = dk
+        if stop_tol > 0.0 and dk <= stop_tol * abs(T[pos_diag[k]]):
+            for i in range(n):
+                z[i] = 0.0
+            return 2
         if dk == 0.0:
-            sing = True
+            sing = 1
             Dinv[k] = 0.0
         else:
             Dinv[k] = 1.0 / dk
@@ -465,12 +472,12 @@ def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col
 
 @njit(cache=True)
 def _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sched_col,
-             sched_slot, z, w, Lx, Ux, D, Dinv):
+             sched_slot, stop_tol, z, w, Lx, Ux, D, Dinv):
     """L D U of one matrix of symmetric pattern, scalar, column by column (the operations and
     order of :func:`_numeric`'s loops for few points): z, w (n,) zeros; Lx, Ux (nnz_L,), D,
-    Dinv (n,) outputs. Returns True where a pivot is exactly zero."""
+    Dinv (n,) outputs. ``stop_tol`` and the return value as in :func:`_one_fused`."""
     n = D.shape[0]
-    sing = False
+    sing = 0
     for k in range(n):
         for e in range(up_ptr[k], up_ptr[k + 1]):
             z[up_idx[e]] = T[pos_up[e]]
@@ -492,8 +499,13 @@ def _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
             w[c] = 0.0
             z[c] = 0.0
         D[k] = dk
+        if stop_tol > 0.0 and dk <= stop_tol * abs(T[pos_diag[k]]):
+            for i in range(n):
+                z[i] = 0.0
+                w[i] = 0.0
+            return 2
         if dk == 0.0:
-            sing = True
+            sing = 1
             Dinv[k] = 0.0
         else:
             Dinv[k] = 1.0 / dk
@@ -502,13 +514,16 @@ def _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
 
 @njit(cache=True)
 def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li,
-                   sched_ptr, sched_col, sched_slot, run_len, symmetric, Lx, Ux, D, Dinv,
-                   singular, pivot_scale):
+                   sched_ptr, sched_col, sched_slot, run_len, symmetric, stop_tol, Lx, Ux, D,
+                   Dinv, singular, stopped, pivot_scale):
     """:func:`_numeric` for a few points, one point at a time with the scalar kernels
     (:func:`_one_fused`, :func:`_one_ldu`) on a contiguous copy of each point's row of the
     point-major ``vals`` (its ``nd`` data from ``offset``, ``shift[p]`` added to the diagonal where
     nonzero); the factors are written to the (entry, point) outputs, the |diagonal| to
-    ``pivot_scale`` (n, npts). About 2.5 x faster per point than the loops over points below
+    ``pivot_scale`` (n, npts). ``stop_tol`` > 0: a point stops at its first pivot
+    D_k ≤ stop_tol |A_kk| (see :func:`_one_fused`; ``stopped`` marked) and its D is NaN from
+    row k on. About 2.5 x
+    faster per point than the loops over points below
     FEW_LANES (500 fibrils, measured with ``benchmarks/bench_ldl.py``): the data of one point
     are contiguous and the supernode runs are fused."""
     n = D.shape[0]
@@ -531,11 +546,19 @@ def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo
             pivot_scale[i, p] = abs(T[pos_diag[i]])
         if symmetric:
             sg = _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col,
-                            sched_slot, run_len, z, lx, d, dinv)
+                            sched_slot, run_len, stop_tol, z, lx, d, dinv)
         else:
             sg = _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr,
-                          sched_col, sched_slot, z, wz, lx, ux, d, dinv)
-        singular[p] = sg
+                          sched_col, sched_slot, stop_tol, z, wz, lx, ux, d, dinv)
+        singular[p] = sg == 1
+        stopped[p] = sg == 2
+        if sg == 2:         # stopped at row k: D from there on NaN (void), the rest unread
+            k = 0
+            while d[k] > stop_tol * abs(T[pos_diag[k]]):
+                k += 1
+            for i in range(k, n):
+                d[i] = np.nan
+                dinv[i] = np.nan
         for j in range(nnz):
             Lx[j, p] = lx[j]
         if not symmetric:
@@ -656,13 +679,20 @@ class BatchedLDL:
         symmetric: LDLᵀ (True) or LDU (False).
         rows: (npts,) the rows of ``vals`` to factorise (default all): no copy is made.
         shift: (npts,) added to each matrix's diagonal (default none).
+        stop_tol: > 0: where only positive definiteness matters (a shift search), a batch of
+            fewer than FEW_LANES points stops each point's factorisation at its first pivot
+            D_k ≤ stop_tol |A_kk|: that point is then ``stopped`` (its factorisation void: its
+            solutions NaN, ``negative_pivots`` −1). An indefinite start usually shows it within
+            the first few per cent of the rows (a sweep's slowest points, whose shift search
+            fails every other factorisation). Larger batches ignore it.
 
     Attributes:
         singular: (npts,) bool, an exactly zero pivot (the factorisation of that point is void).
+        stopped: (npts,) bool, stopped at a non-positive pivot (``stop_tol``).
     """
 
     def __init__(self, sym: Symbolic, vals: np.ndarray, offset: int = 0, symmetric: bool = True,
-                 rows=None, shift=None):
+                 rows=None, shift=None, stop_tol: float = 0.0):
         rows = (np.arange(vals.shape[0]) if rows is None
                 else np.ascontiguousarray(rows, dtype=np.int64))
         npts = len(rows)
@@ -677,14 +707,15 @@ class BatchedLDL:
         self._D = np.empty((sym.n, npad))
         self._Dinv = np.empty((sym.n, npad))
         singular = np.zeros(npad, np.bool_)
+        self.stopped = np.zeros(npts, np.bool_)
         if 0 < npts < FEW_LANES and sym.n:
             # few points: one at a time, each point's data contiguous (no entry-major copy)
             self.pivot_scale = np.empty((sym.n, npts))
             _numeric_lanes(vals, rows, offset, sym.n_data, shift, sym.up_ptr, sym.up_idx,
                            sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li,
                            sym.sched_ptr, sym.sched_col, sym.sched_slot, sym.run_len,
-                           self.symmetric, self._Lx, self._Ux, self._D, self._Dinv, singular,
-                           self.pivot_scale)
+                           self.symmetric, float(stop_tol), self._Lx, self._Ux, self._D,
+                           self._Dinv, singular, self.stopped, self.pivot_scale)
         elif npts and sym.n:
             nnz = sym.n_data
             # the points' data entry-major (one copy, 0.08 ms per 500-fibril point: reading the
@@ -723,7 +754,7 @@ class BatchedLDL:
             if self.n and k:
                 _solve_lanes(self.sym.q, self.sym.Lp, self.sym.Li, self._Lx, self._Ux,
                              self._Dinv, sel, r, out)
-            out[self.singular[sel]] = np.nan
+            out[self.singular[sel] | self.stopped[sel]] = np.nan
             return out.reshape(shape)
         if lanes is None or (len(lanes) == self.npts and np.array_equal(lanes, np.arange(self.npts))):
             lanes = slice(None)
@@ -749,7 +780,8 @@ class BatchedLDL:
         return out.reshape(shape)
 
     def negative_pivots(self) -> np.ndarray:
-        """(npts,) non-positive entries of D (−1 for a singular point or non-finite values); a
+        """(npts,) non-positive entries of D (−1 for a singular or stopped point or non-finite
+        values); a
         pivot D_i is positive above ``equilibrium.PIVOT_TOL`` times its own row's |A_ii| (a
         floppy mode's pivot is round-off of either sign, see PIVOT_TOL). For a symmetric matrix: its
         negative and zero eigenvalues (Sylvester). For the LDU of a non-symmetric one: zero when

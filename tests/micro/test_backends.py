@@ -229,6 +229,45 @@ def test_few_points_kernel_is_the_loop_one(rotation):
     _check_few_solves(lu, sym, np.array([7, 2, 8, 5]), 4)
 
 
+@pytest.mark.parametrize("rotation", ["energy", "chord"])
+def test_a_stopped_factorisation_gives_the_same_verdicts(rotation):
+    """``stop_tol`` (the shift search): below FEW_LANES points a point stops at its first
+    non-positive pivot. Every point's verdict (positive definite or not) is that of the full
+    factorisation; a point that is positive definite gets the same factors and solutions bit
+    for bit; a stopped one reports −1 and NaN solutions; a batch of FEW_LANES points or more
+    ignores the stop."""
+    from fe2_dolfinx.micro import ldl
+    from fe2_dolfinx.micro.equilibrium import PIVOT_TOL
+    net = generated(60, seed=2)
+    x = _perturbed(net, 9, 3e-4, seed=9, F=np.diag([1.02, 0.98]))
+    topo, mechs, K = _factor_pair(net, rotation, x)
+    sym = topo.ldl_symbolic
+    symmetric = rotation == "energy"
+    d = np.abs(K[:, topo.diag_ii]).max()
+    # shifts: a large negative one (indefinite early), none, a small negative one, a large
+    # positive one (definite)
+    shift = np.array([-0.5 * d, 0.0, -1e-3 * d, 2.0 * d])
+    rows = np.array([0, 3, 5, 7])
+    full = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows, shift=shift)
+    stop = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows, shift=shift, stop_tol=PIVOT_TOL)
+    nf, ns = full.negative_pivots(), stop.negative_pivots()
+    assert nf[0] > 0 and nf[3] == 0                  # the test has both kinds
+    assert np.array_equal(nf == 0, ns == 0)
+    assert np.array_equal(stop.stopped, nf != 0) and np.all(ns[stop.stopped] == -1)
+    ok = nf == 0
+    assert np.array_equal(full.Lx[:, ok], stop.Lx[:, ok]) and np.array_equal(full.D[:, ok], stop.D[:, ok])
+    rhs = np.random.default_rng(1).standard_normal((4, sym.n))
+    X, Xs = full.solve(rhs), stop.solve(rhs)
+    assert np.array_equal(X[ok], Xs[ok]) and np.all(np.isnan(Xs[~ok]))
+    # many points: no stop
+    rows9 = np.arange(9)
+    sh9 = np.resize(shift, 9)
+    big = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows9, shift=sh9, stop_tol=PIVOT_TOL)
+    ref = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows9, shift=sh9)
+    assert not big.stopped.any()
+    assert np.array_equal(big.negative_pivots(), ref.negative_pivots())
+
+
 def _check_few_solves(lu, sym, lanes, k):
     """Below FEW_LANES right-hand sides the solves run one point at a time on the factors in
     place (``ldl._solve_lanes``): bitwise the loops over few points of ``ldl._solve`` on the
