@@ -161,6 +161,22 @@ def factor_views(sym, V, offset):
     return Lx, D
 
 
+def factor_ab(sym, V, offset, baseline, repeats: int):
+    """``ldl.BatchedLDL`` of the points V against ``baseline(sym, V, offset)`` -> (Lx, D),
+    alternated ``repeats`` times: (same factors bit for bit, the minimum seconds of each)."""
+    new, old = ldl.BatchedLDL(sym, V, offset), baseline(sym, V, offset)   # (compiles)
+    same = bool(np.array_equal(new.Lx, old[0]) and np.array_equal(new.D, old[1]))
+    tn, to = [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        ldl.BatchedLDL(sym, V, offset)
+        tn.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        baseline(sym, V, offset)
+        to.append(time.perf_counter() - t)
+    return same, min(tn), min(to)
+
+
 def factor_loops(sym, V, offset):
     """Below FEW_LANES as before: the entry-major copy, then ``ldl._numeric``'s loops over few
     points (the lane loop outside each column's entries)."""
@@ -182,18 +198,9 @@ def few_points(sym, row, offset, rng, args) -> list:
     out = []
     for n in args.few:
         V = np.repeat(row, n, axis=0) * (1.0 + 1e-3 * rng.random((n, 1)))
-        new, old = ldl.BatchedLDL(sym, V, offset), factor_loops(sym, V, offset)   # compile
-        same = bool(np.array_equal(new.Lx, old[0]) and np.array_equal(new.D, old[1]))
-        tn, to = [], []
-        for _ in range(args.repeats):
-            t = time.perf_counter()
-            ldl.BatchedLDL(sym, V, offset)
-            tn.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            factor_loops(sym, V, offset)
-            to.append(time.perf_counter() - t)
-        r = {"lanes": n, "ms_per_point": 1e3 * min(tn) / n, "ms_per_point_loops": 1e3 * min(to) / n,
-             "speedup": min(to) / min(tn), "same_bits": same}
+        same, tn, to = factor_ab(sym, V, offset, factor_loops, args.repeats)
+        r = {"lanes": n, "ms_per_point": 1e3 * tn / n, "ms_per_point_loops": 1e3 * to / n,
+             "speedup": to / tn, "same_bits": same}
         out.append(r)
         print(f"  few points, {n:4d} lanes: {r['ms_per_point_loops']:.3f} -> "
               f"{r['ms_per_point']:.3f} ms per point ({r['speedup']:.2f} x), same bits "
@@ -272,19 +279,9 @@ def main(argv=None) -> int:
     fac = []
     for n in args.lanes:
         V = np.repeat(row, n, axis=0) * (1.0 + 1e-3 * rng.random((n, 1)))
-        new, old = ldl.BatchedLDL(sym, V, offset), factor_views(sym, V, offset)   # compile
-        same = bool(np.array_equal(new.Lx, old[0]) and np.array_equal(new.D, old[1]))
-        tn, to = [], []
-        for _ in range(args.repeats):
-            t = time.perf_counter()
-            ldl.BatchedLDL(sym, V, offset)
-            tn.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            factor_views(sym, V, offset)
-            to.append(time.perf_counter() - t)
-        row_ = {"lanes": n, "ms_per_point": 1e3 * min(tn) / n,
-                "ms_per_point_views": 1e3 * min(to) / n, "speedup": min(to) / min(tn),
-                "same_bits": same}
+        same, tn, to = factor_ab(sym, V, offset, factor_views, args.repeats)
+        row_ = {"lanes": n, "ms_per_point": 1e3 * tn / n, "ms_per_point_views": 1e3 * to / n,
+                "speedup": to / tn, "same_bits": same}
         fac.append(row_)
         print(f"  factorisation, {n:4d} lanes: {row_['ms_per_point_views']:.3f} -> "
               f"{row_['ms_per_point']:.3f} ms per point ({row_['speedup']:.2f} x), same bits "
