@@ -118,7 +118,8 @@ def _cache_warm() -> bool:
     from . import kernels, ldl
     try:
         return all(bool(f._cache._cache_file._load_index())      # {} when absent or stale
-                   for f in (kernels.assemble, kernels.step_scale, ldl._numeric, ldl._solve))
+                   for f in (kernels.assemble, kernels.step_scale, ldl._numeric, ldl._solve,
+                             ldl._numeric_lanes, ldl._solve_lanes))
     except Exception:       # a numba without these internals: judge by the files alone
         d = Path(_numba_state["cache_dir"])
         return any(d.rglob("*kernels*.nbi")) and any(d.rglob("*ldl*.nbi"))
@@ -158,8 +159,10 @@ def warm_up() -> float:
     for rotation in ("energy", "chord"):
         m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, backend="numba",
                        averaging_length=0.1)
-        # 9 points: both the few-point and the vectorised loops of the factorisation
-        m.evaluate(Kinematics(F, H), m.initial_state(9), Want(tangent=True, Q=True))
+        # 9 points: the vectorised loops of the factorisation; 1 point: the few-points
+        # kernels (one point at a time)
+        for n in (9, 1):
+            m.evaluate(Kinematics(F[:n], H[:n]), m.initial_state(n), Want(tangent=True, Q=True))
     return time.perf_counter() - t0
 
 
