@@ -370,7 +370,8 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
                     for j in range(Lp[c], slot):
                         _axpy(w, Li[j], Ux, j, c, npts)
                 _pivot_update(symmetric, z[c], w[c], Dinv[c], Lx[slot], Ux[slot], D[k])
-            else:       # few points: the loop over the column's entries innermost
+            else:       # few points: the loop over the column's entries innermost (the
+                # reference of the one-point kernels, which BatchedLDL takes below FEW_LANES)
                 for p in range(npts):
                     zp = z[c, p]
                     for j in range(Lp[c], slot):
@@ -393,6 +394,24 @@ def _numeric(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
 
 
 @njit(cache=True)
+def _end_row(k, dk, akk, stop_tol, D, Dinv):
+    """Row k's pivot dk into D, Dinv (n,) of one point; returns 2 where ``stop_tol`` > 0 and
+    dk ≤ stop_tol |akk| (D and Dinv NaN from row k on: the factorisation is void), 1 where dk
+    is exactly zero (Dinv 0), else 0."""
+    D[k] = dk
+    if stop_tol > 0.0 and dk <= stop_tol * abs(akk):
+        for i in range(k, D.shape[0]):
+            D[i] = np.nan
+            Dinv[i] = np.nan
+        return 2
+    if dk == 0.0:
+        Dinv[k] = 0.0
+        return 1
+    Dinv[k] = 1.0 / dk
+    return 0
+
+
+@njit(cache=True)
 def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot,
                run_len, stop_tol, z, Lx, D, Dinv):
     """LDLᵀ of one symmetric matrix, scalar: T (n_data,) its data; z (n,) zeros (left zero);
@@ -401,8 +420,8 @@ def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col
     :func:`_numeric`'s loops for few points (the same bits, tested).
 
     ``stop_tol`` > 0: stop at the first pivot D_k ≤ stop_tol |A_kk| (the matrix is not
-    positive definite; the rows from k on are left undefined, z is zeroed). Returns 0, 1 where
-    a pivot is exactly zero, 2 where it stopped."""
+    positive definite; D and Dinv NaN from row k on, Lx left undefined, z zeroed). Returns 0,
+    1 where a pivot is exactly zero, 2 where it stopped (:func:`_end_row`)."""
     n = D.shape[0]
     sing = 0
     for k in range(n):
@@ -457,16 +476,12 @@ def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col
                 dk -= zc * v
                 z[c] = 0.0
             s += w
-        D[k] = dk
-        if stop_tol > 0.0 and dk <= stop_tol * abs(T[pos_diag[k]]):
+        r = _end_row(k, dk, T[pos_diag[k]], stop_tol, D, Dinv)
+        if r == 2:
             for i in range(n):
                 z[i] = 0.0
             return 2
-        if dk == 0.0:
-            sing = 1
-            Dinv[k] = 0.0
-        else:
-            Dinv[k] = 1.0 / dk
+        sing = max(sing, r)
     return sing
 
 
@@ -498,17 +513,13 @@ def _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
             dk -= wc * u
             w[c] = 0.0
             z[c] = 0.0
-        D[k] = dk
-        if stop_tol > 0.0 and dk <= stop_tol * abs(T[pos_diag[k]]):
+        r = _end_row(k, dk, T[pos_diag[k]], stop_tol, D, Dinv)
+        if r == 2:
             for i in range(n):
                 z[i] = 0.0
                 w[i] = 0.0
             return 2
-        if dk == 0.0:
-            sing = 1
-            Dinv[k] = 0.0
-        else:
-            Dinv[k] = 1.0 / dk
+        sing = max(sing, r)
     return sing
 
 
@@ -522,10 +533,9 @@ def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo
     nonzero); the factors are written to the (entry, point) outputs, the |diagonal| to
     ``pivot_scale`` (n, npts). ``stop_tol`` > 0: a point stops at its first pivot
     D_k ≤ stop_tol |A_kk| (see :func:`_one_fused`; ``stopped`` marked) and its D is NaN from
-    row k on. About 2.5 x
-    faster per point than the loops over points below
-    FEW_LANES (500 fibrils, measured with ``benchmarks/bench_ldl.py``): the data of one point
-    are contiguous and the supernode runs are fused."""
+    row k on. 1.7-2.1 x faster per point than the loops over points below FEW_LANES (500
+    fibrils, ``benchmarks/bench_ldl.py --few``): the data of one point are contiguous and the
+    supernode runs are fused."""
     n = D.shape[0]
     nnz = Lx.shape[0]
     T = np.empty(nd)
@@ -552,13 +562,6 @@ def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo
                           sched_col, sched_slot, stop_tol, z, wz, lx, ux, d, dinv)
         singular[p] = sg == 1
         stopped[p] = sg == 2
-        if sg == 2:         # stopped at row k: D from there on NaN (void), the rest unread
-            k = 0
-            while d[k] > stop_tol * abs(T[pos_diag[k]]):
-                k += 1
-            for i in range(k, n):
-                d[i] = np.nan
-                dinv[i] = np.nan
         for j in range(nnz):
             Lx[j, p] = lx[j]
         if not symmetric:
@@ -781,8 +784,7 @@ class BatchedLDL:
 
     def negative_pivots(self) -> np.ndarray:
         """(npts,) non-positive entries of D (−1 for a singular or stopped point or non-finite
-        values); a
-        pivot D_i is positive above ``equilibrium.PIVOT_TOL`` times its own row's |A_ii| (a
+        values); a pivot D_i is positive above ``equilibrium.PIVOT_TOL`` times its own row's |A_ii| (a
         floppy mode's pivot is round-off of either sign, see PIVOT_TOL). For a symmetric matrix: its
         negative and zero eigenvalues (Sylvester). For the LDU of a non-symmetric one: zero when
         every leading principal minor (in the fill-reducing order) is positive; for the chord
