@@ -4,7 +4,8 @@ few-points kernels as they are and as they were, side by side in one run.
 Usage::
 
     python benchmarks/bench_sweeps.py [--fibrils 500] [--mesh 3 5] [--steps 10]
-                                      [--extension 1.5] [--repeats 1] [--tag TAG] [--no-write]
+                                      [--extension 1.5] [--repeats 1] [--parts replay hard]
+                                      [--tag TAG] [--no-write]
 
 What it measures. On two ranks every rank solves half of a sweep's points, so its batches are
 half as large, and a batch iterates while any of its points is unconverged: the last
@@ -27,6 +28,9 @@ separates that cost from the two processes slowing each other:
    (``time.perf_counter``) summed over the sweeps, the minimum over ``--repeats``.
 3. The factorisation's seconds by the number of points factorised together (now, whole and
    halves): where the tail's cost sits.
+4. **Hard points** (``--parts hard``): the three slowest points of the two sweeps with the most
+   iterations, alone, with the shift search's stop and without (the same iterations and bits
+   expected), and where the first non-positive pivot of each failing one-point try came.
 
 Prints ``halves / whole: N.NN x`` (the cost of splitting a sweep, now), ``nostop / now`` and
 ``before / now`` for each split, and the factorisation table; writes ``benchmarks/results/bench_sweeps-<date>[-TAG].json``
@@ -193,6 +197,77 @@ def replay(model, calls, repeats: int) -> dict:
     return {"sweeps": sweeps, "seconds": secs, "factorisation": dict(fac)}
 
 
+def row_work(sym) -> np.ndarray:
+    """(n,) the share of the factorisation's row updates done once rows 0..k are factorised."""
+    w = np.zeros(sym.n)
+    cnt = sym.sched_slot - sym.Lp[sym.sched_col] + 1
+    row = np.repeat(np.arange(sym.n), np.diff(sym.sched_ptr))
+    np.add.at(w, row, cnt)
+    return np.cumsum(w) / max(w.sum(), 1.0)
+
+
+def hard_points(model, calls, repeats: int = 2) -> list:
+    """The shift search's stop on the slowest points: the three slowest points of each of the
+    two sweeps with the most iterations, solved alone with the stop and without (alternated,
+    the minimum of ``repeats``); iterations and P, dP/dF compared bit for bit; and, without
+    the stop, the one-point factorisations that were not positive definite and where their
+    first non-positive pivot came (share of the factorisation's row updates done by then)."""
+    from fe2_dolfinx.micro import ldl
+    from fe2_dolfinx.micro.equilibrium import PIVOT_TOL
+    sweeps = sorted((k for k, c in enumerate(calls) if c["kin"].n > 1),
+                    key=lambda k: -int(calls[k]["iterations"].max()))[:2]
+    work = row_work(model.topo.ldl_symbolic)
+    census = {"on": False, "tries": 0, "first": []}
+    orig = ldl.BatchedLDL.__init__
+
+    def spy(self, *a, **kw):
+        orig(self, *a, **kw)
+        if census["on"] and self.npts == 1:
+            census["tries"] += 1
+            bad = np.flatnonzero(self.D[:, 0] <= PIVOT_TOL * self.pivot_scale[:, 0])
+            if len(bad):
+                census["first"].append(float(work[bad[0]]))
+    out = []
+    ldl.BatchedLDL.__init__ = spy
+    try:
+        for k in sweeps:
+            c = calls[k]
+            idx = np.argsort(-c["iterations"], kind="stable")[:3]
+            kin, st = c["kin"].take(idx), c["state"].take(idx)
+            t, r = {"now": np.inf, "nostop": np.inf}, {}
+            for rep in range(repeats):
+                for kern in (("now", "nostop") if rep % 2 == 0 else ("nostop", "now")):
+                    census["on"] = kern == "nostop" and rep == 0
+                    with Kernels(kern):
+                        t0 = time.perf_counter()
+                        r[kern] = model.evaluate(kin, st, c["want"])
+                        t[kern] = min(t[kern], time.perf_counter() - t0)
+                    census["on"] = False
+            a, b = r["now"], r["nostop"]
+            row = {"call": k, "iterations": [int(i) for i in a.iterations],
+                   "same_iterations": bool(np.array_equal(a.iterations, b.iterations)),
+                   "same_P": bool(np.array_equal(a.P, b.P)),
+                   "same_dPdF": bool(np.array_equal(a.dPdF, b.dPdF)),
+                   "stop_s": t["now"], "nostop_s": t["nostop"]}
+            out.append(row)
+            print(f"  hard points of sweep {k} (iterations {row['iterations']}): with the stop "
+                  f"{t['now']:.2f} s, without {t['nostop']:.2f} s; same iterations "
+                  f"{row['same_iterations']}, same P {row['same_P']}, same dP/dF "
+                  f"{row['same_dPdF']}", flush=True)
+    finally:
+        ldl.BatchedLDL.__init__ = orig
+    f = np.array(census["first"])
+    summary = {"one_point_tries": census["tries"], "not_positive_definite": len(f),
+               "first_bad_pivot_work_median": float(np.median(f)) if len(f) else None,
+               "first_bad_pivot_work_mean": float(np.mean(f)) if len(f) else None}
+    if len(f):
+        print(f"  without the stop: {census['tries']} one-point factorisations, {len(f)} not "
+              f"positive definite; their first non-positive pivot after a median "
+              f"{100 * np.median(f):.2f} % (mean {100 * np.mean(f):.1f} %) of the row updates",
+              flush=True)
+    return [{"summary": summary}] + out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--fibrils", type=int, default=500)
@@ -200,6 +275,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--extension", type=float, default=1.5)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--parts", nargs="+", choices=("replay", "hard"), default=["replay", "hard"],
+                    help="replay: every sweep in the six variants; hard: the slowest points "
+                         "with and without the shift search's stop")
     ap.add_argument("--tag", default="")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
@@ -214,6 +292,10 @@ def main(argv=None) -> int:
     print(f"  {len(calls)} micro calls, {sum(len(i) for i in its)} point solves, "
           f"{sum(int(i.sum()) for i in its)} micro iterations, load path {wall:.1f} s",
           flush=True)
+    hard = hard_points(model, calls) if "hard" in args.parts else []
+    if "replay" not in args.parts:
+        save_record("bench_sweeps", args, load0, {"hard_points": hard})
+        return 0
     rep = replay(model, calls, args.repeats)
     tot = {f"{a}_{b}": float(np.sum(v)) for (a, b), v in rep["seconds"].items()}
     split = {k: tot[f"{k}_halves"] / tot[f"{k}_whole"] for k in KERNELS}
@@ -245,7 +327,7 @@ def main(argv=None) -> int:
                     **{f"{a}_{b}_s": float(v[j]) for (a, b), v in rep["seconds"].items()}}
                    for j, k in enumerate(rep["sweeps"])],
         "totals_s": tot, "halves_over_whole": split, **ratios,
-        "factorisation_by_points": table})
+        "factorisation_by_points": table, "hard_points": hard})
     return 0
 
 

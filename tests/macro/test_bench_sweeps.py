@@ -20,6 +20,7 @@ def test_a_short_path_is_captured_and_replayed(capsys, load_benchmark):
     out = capsys.readouterr().out
     assert "halves / whole:" in out and "before / now: whole" in out, out
     assert "factorisation, now, halves: <= " in out, out
+    assert "hard points of sweep" in out and "same P True, same dP/dF True" in out, out
     assert (ldl._numeric_lanes, ldl._solve_lanes) == saved
 
 
