@@ -263,7 +263,7 @@ def hard_points(model, calls, repeats: int = 2) -> list:
     if len(f):
         print(f"  without the stop: {census['tries']} one-point factorisations, {len(f)} not "
               f"positive definite; their first non-positive pivot after a median "
-              f"{100 * np.median(f):.2f} % (mean {100 * np.mean(f):.1f} %) of the row updates",
+              f"{100 * np.median(f):.2g} % (mean {100 * np.mean(f):.2g} %) of the row updates",
               flush=True)
     return [{"summary": summary}] + out
 

@@ -791,8 +791,9 @@ PIVOT_TOL = 1e-11
 #: the shift search (:func:`_shifted_directions`) needs only whether K_ii + μ k I is positive
 #: definite: a batch of few points stops a point's factorisation at its first non-positive
 #: pivot (the same verdicts; a sweep's slowest points fail about every other try, and the
-#: first such pivot comes after a median 0.04 % of the factorisation's work, measured on
-#: scene 2's 500-fibril RVE). False: factorise to the end (``benchmarks/bench_sweeps.py``).
+#: first such pivot comes after a median 0.002 % of the factorisation's row updates on scene
+#: 2's 500-fibril RVE: ``benchmarks/bench_sweeps.py --parts hard``). False: factorise to the
+#: end.
 SHIFT_SEARCH_STOPS = True
 
 
