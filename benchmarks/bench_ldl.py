@@ -15,9 +15,10 @@ near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's valu
   kept here as the baseline), alternated A, B, A, B ... ``--repeats`` times, the minimum of
   each; the factors compared bit for bit;
 * **few points** (``--few``, batches below ``ldl.FEW_LANES``), ms per point: ``BatchedLDL``
-  as it is (one point at a time on its contiguous data, the scalar fused kernel) against the
-  loops over few points it replaced (``ldl._numeric`` on the entry-major copy), alternated,
-  the minimum of each; the factors compared bit for bit;
+  as it is (one point at a time on its contiguous data, the scalar fused kernel with the rows
+  of a node paired) against the same kernel one row at a time (``Symbolic.pair`` off), and
+  against the loops over few points (``ldl._numeric`` on the entry-major copy), each pair
+  alternated, the minimum of each; the factors compared bit for bit;
 * **warm step**, ms per point: the RVE's warm step with tangent (P, Q and the 12-column
   tangents) for ``--points`` points (the same draw as ``bench_rve.py``), with the module's
   symmetric kernel switched between the two (all else the same), alternated, the median;
@@ -191,20 +192,41 @@ def factor_loops(sym, V, offset):
     return Lx, D
 
 
+def _unpaired(sym):
+    """A copy of ``sym`` without row pairs (``Symbolic.pair`` all False)."""
+    out = ldl.Symbolic.__new__(ldl.Symbolic)
+    out.__dict__.update(sym.__dict__)
+    out.pair = np.zeros_like(sym.pair)
+    return out
+
+
+def factor_unpaired(sym, V, offset):
+    """Below FEW_LANES without the row pairs: the scalar fused kernel one row at a time (as
+    before the pairs; ``ldl._one_fused`` with ``pair`` all False)."""
+    lu = ldl.BatchedLDL(_unpaired(sym), V, offset)
+    return lu.Lx, lu.D
+
+
 def few_points(sym, row, offset, rng, args) -> list:
     """Batches below FEW_LANES (a hard point's last iterations run alone): ``BatchedLDL`` as
-    it is (each point's data contiguous, the scalar fused kernel) against the loops over few
-    points it replaced, alternated, the minimum of each; the factors compared bit for bit."""
+    it is (each point's data contiguous, the scalar fused kernel, rows paired) against the
+    same without the row pairs, and against the loops over few points of ``ldl._numeric``
+    (the entry-major copy); each pair alternated, the minimum of each; the factors compared
+    bit for bit."""
     out = []
     for n in args.few:
         V = np.repeat(row, n, axis=0) * (1.0 + 1e-3 * rng.random((n, 1)))
-        same, tn, to = factor_ab(sym, V, offset, factor_loops, args.repeats)
-        r = {"lanes": n, "ms_per_point": 1e3 * tn / n, "ms_per_point_loops": 1e3 * to / n,
-             "speedup": to / tn, "same_bits": same}
+        same_u, tn_u, tu = factor_ab(sym, V, offset, factor_unpaired, args.repeats)
+        same_l, tn_l, tl = factor_ab(sym, V, offset, factor_loops, args.repeats)
+        r = {"lanes": n, "ms_per_point": 1e3 * min(tn_u, tn_l) / n,
+             "ms_per_point_unpaired": 1e3 * tu / n, "ms_per_point_loops": 1e3 * tl / n,
+             "speedup_unpaired": tu / tn_u, "speedup": tl / tn_l,
+             "same_bits": bool(same_u and same_l)}
         out.append(r)
-        print(f"  few points, {n:4d} lanes: {r['ms_per_point_loops']:.3f} -> "
-              f"{r['ms_per_point']:.3f} ms per point ({r['speedup']:.2f} x), same bits "
-              f"{same}", flush=True)
+        print(f"  few points, {n:4d} lanes: loops {r['ms_per_point_loops']:.3f}, unpaired "
+              f"{r['ms_per_point_unpaired']:.3f}, now {r['ms_per_point']:.3f} ms per point "
+              f"(unpaired / now {r['speedup_unpaired']:.2f} x, loops / now {r['speedup']:.2f} "
+              f"x), same bits {r['same_bits']}", flush=True)
     return out
 
 

@@ -61,8 +61,8 @@ LANE_BINS = (1, 2, 3, 7, 16, 32, 64, 128, 256)
 
 # ---------------------------------------------------------------------- the kernels before
 def _numeric_lanes_before(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo,
-                          pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot, run_len, symmetric,
-                          stop_tol, Lx, Ux, D, Dinv, singular, stopped, pivot_scale):
+                          pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot, run_len, pair,
+                          symmetric, stop_tol, Lx, Ux, D, Dinv, singular, stopped, pivot_scale):
     """``ldl._numeric_lanes``'s arguments, the work as before: the entry-major copy, then the
     loops over few points of ``ldl._numeric`` to the end (no stop at a non-positive pivot)."""
     from fe2_dolfinx.micro import ldl

@@ -197,6 +197,8 @@ class Symbolic:
         (self.Lp, self.Li, self.sched_ptr, self.sched_col,
          self.sched_slot) = _symbolic(n, self.up_ptr, self.up_idx)
         self.run_len = _runs(n, self.Lp, self.Li, self.sched_ptr, self.sched_col)
+        self.pair = _row_pairs(n, self.Lp, self.Li, self.sched_ptr, self.sched_col,
+                               self.sched_slot, self.run_len)
 
     @property
     def nnz_L(self) -> int:
@@ -412,76 +414,214 @@ def _end_row(k, dk, akk, stop_tol, D, Dinv):
 
 
 @njit(cache=True)
+def _row_pairs(n, Lp, Li, sched_ptr, sched_col, sched_slot, run_len):
+    """(n,) bool: row k is factorised together with row k + 1 (:func:`_one_fused`), chosen
+    greedily from the top: k and k + 1 are one fundamental supernode's (L[k + 1, k] is column
+    k's first entry) and row k + 1's schedule is row k's, entry for entry and run for run,
+    then column k alone (a 2-D network's node: its two dofs). Each run's last column then has
+    row k + 1 right after row k, so row k + 1's shared rows are row k's and row k."""
+    pair = np.zeros(n, np.bool_)
+    k = 0
+    while k < n - 1:
+        s0, s1, s2 = sched_ptr[k], sched_ptr[k + 1], sched_ptr[k + 2]
+        ok = (s2 - s1 == s1 - s0 + 1 and sched_col[s2 - 1] == k and run_len[s2 - 1] == 1
+              and Lp[k + 1] > Lp[k] and Li[Lp[k]] == k + 1)
+        if ok:
+            for i in range(s1 - s0):
+                if sched_col[s1 + i] != sched_col[s0 + i] or run_len[s1 + i] != run_len[s0 + i]:
+                    ok = False
+                    break
+        if ok:
+            s = s0
+            while s < s1:
+                w = run_len[s]
+                if sched_slot[s1 + (s - s0) + w - 1] != sched_slot[s + w - 1] + 1:
+                    ok = False
+                    break
+                s += w
+        if ok:
+            pair[k] = True
+            k += 2
+        else:
+            k += 1
+    return pair
+
+
+@njit(cache=True, inline="always")
+def _one_run(z, y, paired, Lx, Lp, Li, a0, w, nsh, r0):
+    """The updates of one run (columns a0 .. a0 + w − 1) of one row's z (n,), scalar, and of
+    the next row's y as well where ``paired`` (each entry of L loaded once for both): first
+    inside the run, then the ``nsh`` shared rows from slot r0 of the run's last column, four
+    columns at a time; the operations and their order per row are :func:`_numeric`'s."""
+    a1 = a0 + w - 1
+    if not paired:
+        for i in range(w):                  # inside the run: rows a0 + 1 .. a1
+            c = a0 + i
+            zc = z[c]
+            for r in range(1, a1 - c + 1):
+                z[c + r] -= Lx[Lp[c] + r - 1] * zc
+        i = 0
+        while i + 4 <= w:
+            c = a0 + i
+            b0 = Lp[c] + a1 - c
+            b1 = Lp[c + 1] + a1 - c - 1
+            b2 = Lp[c + 2] + a1 - c - 2
+            b3 = Lp[c + 3] + a1 - c - 3
+            z0, z1, z2, z3 = z[c], z[c + 1], z[c + 2], z[c + 3]
+            for t in range(nsh):
+                ii = Li[r0 + t]
+                z[ii] = (z[ii] - Lx[b0 + t] * z0 - Lx[b1 + t] * z1 - Lx[b2 + t] * z2
+                         - Lx[b3 + t] * z3)
+            i += 4
+        if i + 2 <= w:
+            c = a0 + i
+            b0 = Lp[c] + a1 - c
+            b1 = Lp[c + 1] + a1 - c - 1
+            z0, z1 = z[c], z[c + 1]
+            for t in range(nsh):
+                ii = Li[r0 + t]
+                z[ii] = z[ii] - Lx[b0 + t] * z0 - Lx[b1 + t] * z1
+            i += 2
+        if i < w:
+            c = a0 + i
+            b0 = Lp[c] + a1 - c
+            z0 = z[c]
+            for t in range(nsh):
+                z[Li[r0 + t]] -= Lx[b0 + t] * z0
+        return
+    for i in range(w):
+        c = a0 + i
+        zc, yc = z[c], y[c]
+        for r in range(1, a1 - c + 1):
+            lv = Lx[Lp[c] + r - 1]
+            z[c + r] -= lv * zc
+            y[c + r] -= lv * yc
+    i = 0
+    while i + 4 <= w:
+        c = a0 + i
+        b0 = Lp[c] + a1 - c
+        b1 = Lp[c + 1] + a1 - c - 1
+        b2 = Lp[c + 2] + a1 - c - 2
+        b3 = Lp[c + 3] + a1 - c - 3
+        z0, z1, z2, z3 = z[c], z[c + 1], z[c + 2], z[c + 3]
+        y0, y1, y2, y3 = y[c], y[c + 1], y[c + 2], y[c + 3]
+        for t in range(nsh):
+            ii = Li[r0 + t]
+            l0, l1, l2, l3 = Lx[b0 + t], Lx[b1 + t], Lx[b2 + t], Lx[b3 + t]
+            z[ii] = z[ii] - l0 * z0 - l1 * z1 - l2 * z2 - l3 * z3
+            y[ii] = y[ii] - l0 * y0 - l1 * y1 - l2 * y2 - l3 * y3
+        i += 4
+    if i + 2 <= w:
+        c = a0 + i
+        b0 = Lp[c] + a1 - c
+        b1 = Lp[c + 1] + a1 - c - 1
+        z0, z1 = z[c], z[c + 1]
+        y0, y1 = y[c], y[c + 1]
+        for t in range(nsh):
+            ii = Li[r0 + t]
+            l0, l1 = Lx[b0 + t], Lx[b1 + t]
+            z[ii] = z[ii] - l0 * z0 - l1 * z1
+            y[ii] = y[ii] - l0 * y0 - l1 * y1
+        i += 2
+    if i < w:
+        c = a0 + i
+        b0 = Lp[c] + a1 - c
+        z0, y0 = z[c], y[c]
+        for t in range(nsh):
+            ii = Li[r0 + t]
+            l0 = Lx[b0 + t]
+            z[ii] -= l0 * z0
+            y[ii] -= l0 * y0
+
+
+@njit(cache=True, inline="always")
+def _one_run_row(y, k, Lx, Lp, a0, w, t):
+    """y[k] −= the run's columns' entries at shared-row offset t (row k) times y at those
+    columns: the entry of row k + 1's shared rows that is row k (:func:`_one_fused`; after
+    row k's entries of the run are known), grouped as in :func:`_one_run`."""
+    a1 = a0 + w - 1
+    i = 0
+    while i + 4 <= w:
+        c = a0 + i
+        y[k] = (y[k] - Lx[Lp[c] + a1 - c + t] * y[c] - Lx[Lp[c + 1] + a1 - c - 1 + t] * y[c + 1]
+                - Lx[Lp[c + 2] + a1 - c - 2 + t] * y[c + 2]
+                - Lx[Lp[c + 3] + a1 - c - 3 + t] * y[c + 3])
+        i += 4
+    if i + 2 <= w:
+        c = a0 + i
+        y[k] = y[k] - Lx[Lp[c] + a1 - c + t] * y[c] - Lx[Lp[c + 1] + a1 - c - 1 + t] * y[c + 1]
+        i += 2
+    if i < w:
+        c = a0 + i
+        y[k] -= Lx[Lp[c] + a1 - c + t] * y[c]
+
+
+@njit(cache=True, inline="always")
+def _one_entries(z, s, a0, w, sched_slot, Lx, Dinv, dk):
+    """Row entries L[k, c] = z[c] / D_c of a run's columns (schedule entries s ..), their update
+    of the pivot dk (returned), z zeroed there."""
+    for i in range(w):
+        c = a0 + i
+        zc = z[c]
+        v = zc * Dinv[c]
+        Lx[sched_slot[s + i]] = v
+        dk -= zc * v
+        z[c] = 0.0
+    return dk
+
+
+@njit(cache=True)
 def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot,
-               run_len, stop_tol, z, Lx, D, Dinv):
-    """LDLᵀ of one symmetric matrix, scalar: T (n_data,) its data; z (n,) zeros (left zero);
+               run_len, pair, stop_tol, z, y, Lx, D, Dinv):
+    """LDLᵀ of one symmetric matrix, scalar: T (n_data,) its data; z, y (n,) zeros (left zero);
     Lx (nnz_L,), D, Dinv (n,) outputs. The supernode runs fused as in :func:`_numeric_fused`,
-    each column's entries held in registers; the operations and their order are those of
-    :func:`_numeric`'s loops for few points (the same bits, tested).
+    each column's entries held in registers, and the rows ``pair`` (:func:`_row_pairs`)
+    factorised two at a time, each entry of L loaded once for both (1.4 x faster at 500
+    fibrils, ``benchmarks/bench_ldl.py --few``). Per row, the operations and their order are
+    those of :func:`_numeric`'s loops for few points (the same bits, tested).
 
     ``stop_tol`` > 0: stop at the first pivot D_k ≤ stop_tol |A_kk| (the matrix is not
-    positive definite; D and Dinv NaN from row k on, Lx left undefined, z zeroed). Returns 0,
-    1 where a pivot is exactly zero, 2 where it stopped (:func:`_end_row`)."""
+    positive definite; D and Dinv NaN from row k on, Lx left undefined, z and y zeroed).
+    Returns 0, 1 where a pivot is exactly zero, 2 where it stopped (:func:`_end_row`)."""
     n = D.shape[0]
     sing = 0
-    for k in range(n):
+    k = 0
+    while k < n:
+        pr = pair[k]
         for e in range(up_ptr[k], up_ptr[k + 1]):
             z[up_idx[e]] = T[pos_up[e]]
         dk = T[pos_diag[k]]
+        dk2 = 0.0
+        if pr:
+            for e in range(up_ptr[k + 1], up_ptr[k + 2]):
+                y[up_idx[e]] = T[pos_up[e]]
+            dk2 = T[pos_diag[k + 1]]
         s = sched_ptr[k]
+        d2 = sched_ptr[k + 1] - s           # row k + 1's entry of the same column
         while s < sched_ptr[k + 1]:
             w = run_len[s]
             a0 = sched_col[s]
             a1 = a0 + w - 1
-            for i in range(w):                  # inside the run: rows a0 + 1 .. a1
-                c = a0 + i
-                zc = z[c]
-                for r in range(1, a1 - c + 1):
-                    z[c + r] -= Lx[Lp[c] + r - 1] * zc
             nsh = sched_slot[s + w - 1] - Lp[a1]    # shared rows below the run, above row k
-            r0 = Lp[a1]
-            i = 0
-            while i + 4 <= w:
-                c = a0 + i
-                b0 = Lp[c] + a1 - c
-                b1 = Lp[c + 1] + a1 - c - 1
-                b2 = Lp[c + 2] + a1 - c - 2
-                b3 = Lp[c + 3] + a1 - c - 3
-                z0, z1, z2, z3 = z[c], z[c + 1], z[c + 2], z[c + 3]
-                for t in range(nsh):
-                    ii = Li[r0 + t]
-                    z[ii] = (z[ii] - Lx[b0 + t] * z0 - Lx[b1 + t] * z1 - Lx[b2 + t] * z2
-                             - Lx[b3 + t] * z3)
-                i += 4
-            if i + 2 <= w:
-                c = a0 + i
-                b0 = Lp[c] + a1 - c
-                b1 = Lp[c + 1] + a1 - c - 1
-                z0, z1 = z[c], z[c + 1]
-                for t in range(nsh):
-                    ii = Li[r0 + t]
-                    z[ii] = z[ii] - Lx[b0 + t] * z0 - Lx[b1 + t] * z1
-                i += 2
-            if i < w:
-                c = a0 + i
-                b0 = Lp[c] + a1 - c
-                z0 = z[c]
-                for t in range(nsh):
-                    z[Li[r0 + t]] -= Lx[b0 + t] * z0
-            for i in range(w):
-                c = a0 + i
-                zc = z[c]
-                v = zc * Dinv[c]
-                Lx[sched_slot[s + i]] = v
-                dk -= zc * v
-                z[c] = 0.0
+            _one_run(z, y, pr, Lx, Lp, Li, a0, w, nsh, Lp[a1])
+            dk = _one_entries(z, s, a0, w, sched_slot, Lx, Dinv, dk)
+            if pr:
+                _one_run_row(y, k, Lx, Lp, a0, w, nsh)
+                dk2 = _one_entries(y, s + d2, a0, w, sched_slot, Lx, Dinv, dk2)
             s += w
         r = _end_row(k, dk, T[pos_diag[k]], stop_tol, D, Dinv)
+        if r != 2 and pr:
+            # row k + 1's last entry: column k alone (L[k + 1, k], column k's first entry)
+            sing = max(sing, r)
+            dk2 = _one_entries(y, sched_ptr[k + 2] - 1, k, 1, sched_slot, Lx, Dinv, dk2)
+            r = _end_row(k + 1, dk2, T[pos_diag[k + 1]], stop_tol, D, Dinv)
         if r == 2:
             for i in range(n):
                 z[i] = 0.0
+                y[i] = 0.0
             return 2
         sing = max(sing, r)
+        k += 2 if pr else 1
     return sing
 
 
@@ -525,17 +665,17 @@ def _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr, sch
 
 @njit(cache=True)
 def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li,
-                   sched_ptr, sched_col, sched_slot, run_len, symmetric, stop_tol, Lx, Ux, D,
-                   Dinv, singular, stopped, pivot_scale):
+                   sched_ptr, sched_col, sched_slot, run_len, pair, symmetric, stop_tol, Lx, Ux,
+                   D, Dinv, singular, stopped, pivot_scale):
     """:func:`_numeric` for a few points, one point at a time with the scalar kernels
     (:func:`_one_fused`, :func:`_one_ldu`) on a contiguous copy of each point's row of the
     point-major ``vals`` (its ``nd`` data from ``offset``, ``shift[p]`` added to the diagonal where
     nonzero); the factors are written to the (entry, point) outputs, the |diagonal| to
     ``pivot_scale`` (n, npts). ``stop_tol`` > 0: a point stops at its first pivot
     D_k ≤ stop_tol |A_kk| (see :func:`_one_fused`; ``stopped`` marked) and its D is NaN from
-    row k on. 1.7-2.1 x faster per point than the loops over points below FEW_LANES (500
-    fibrils, ``benchmarks/bench_ldl.py --few``): the data of one point are contiguous and the
-    supernode runs are fused."""
+    row k on. Faster per point than the loops over points below FEW_LANES (500 fibrils,
+    ``benchmarks/bench_ldl.py --few``): the data of one point are contiguous, the supernode
+    runs are fused and a node's two rows are factorised together (:func:`_one_fused`)."""
     n = D.shape[0]
     nnz = Lx.shape[0]
     T = np.empty(nd)
@@ -556,7 +696,7 @@ def _numeric_lanes(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo
             pivot_scale[i, p] = abs(T[pos_diag[i]])
         if symmetric:
             sg = _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col,
-                            sched_slot, run_len, stop_tol, z, lx, d, dinv)
+                            sched_slot, run_len, pair, stop_tol, z, wz, lx, d, dinv)
         else:
             sg = _one_ldu(T, up_ptr, up_idx, pos_up, pos_lo, pos_diag, Lp, Li, sched_ptr,
                           sched_col, sched_slot, stop_tol, z, wz, lx, ux, d, dinv)
@@ -716,7 +856,7 @@ class BatchedLDL:
             self.pivot_scale = np.empty((sym.n, npts))
             _numeric_lanes(vals, rows, offset, sym.n_data, shift, sym.up_ptr, sym.up_idx,
                            sym.pos_up, sym.pos_lo, sym.pos_diag, sym.Lp, sym.Li,
-                           sym.sched_ptr, sym.sched_col, sym.sched_slot, sym.run_len,
+                           sym.sched_ptr, sym.sched_col, sym.sched_slot, sym.run_len, sym.pair,
                            self.symmetric, float(stop_tol), self._Lx, self._Ux, self._D,
                            self._Dinv, singular, self.stopped, self.pivot_scale)
         elif npts and sym.n:

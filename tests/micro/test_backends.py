@@ -201,6 +201,7 @@ def test_few_points_kernel_is_the_loop_one(rotation):
     symmetric = rotation == "energy"
     if symmetric:
         assert np.max(sym.run_len) >= 4              # the fused runs of four columns are used
+        assert sym.pair.sum() >= sym.n // 4          # and rows factorised two at a time
     b = topo.blocks["ii"]
     r = np.repeat(np.arange(topo.nf), np.diff(b["indptr"]))
     K[4, (r == 7) | (b["indices"] == 7)] = 0.0       # point 4: row and column 7 zero
@@ -266,6 +267,22 @@ def test_a_stopped_factorisation_gives_the_same_verdicts(rotation):
     ref = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows9, shift=sh9)
     assert not big.stopped.any()
     assert np.array_equal(big.negative_pivots(), ref.negative_pivots())
+
+
+def test_row_pairs_share_their_schedule():
+    """Rows k, k + 1 paired (``Symbolic.pair``, the one-point kernel factorises them together)
+    have one schedule: row k + 1's is row k's, column for column and run for run, then column
+    k; and no row is in two pairs. On a 2-D network most rows pair (a node's two dofs)."""
+    net = generated(60, seed=2)
+    sym = NetworkTopology(net, "energy").ldl_symbolic
+    k = np.flatnonzero(sym.pair)
+    assert len(k) >= sym.n // 4
+    assert not np.any(sym.pair[k + 1])
+    sp, sc, rl = sym.sched_ptr, sym.sched_col, sym.run_len
+    for j in k:
+        a, b = sc[sp[j]:sp[j + 1]], sc[sp[j + 1]:sp[j + 2]]
+        assert np.array_equal(b, np.append(a, j))
+        assert np.array_equal(rl[sp[j + 1]:sp[j + 2] - 1], rl[sp[j]:sp[j + 1]])
 
 
 def _check_few_solves(lu, sym, lanes, k):
