@@ -3,8 +3,9 @@ side by side in one run, per batch size.
 
 Usage::
 
-    python benchmarks/bench_ldl.py [--lanes 8 16 30 32 60 64 128] [--few 1 2 4 7] [--repeats 7]
-                                   [--points 30 60] [--split 60 30 15] [--tag TAG] [--no-write]
+    python benchmarks/bench_ldl.py [--lanes 12 16 30 32 60 64 128] [--few 1 2 4 7 11] [--repeats 7]
+                                   [--crossover 8 10 12 14 16] [--points 30 60]
+                                   [--split 60 30 15] [--tag TAG] [--no-write]
 
 The matrix: the free-dof stiffness of scene 2's 500-fibril RVE (energy rotation, K = 0.005)
 near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's values scaled by
@@ -19,6 +20,10 @@ near ``F = diag(1.05, 0.99)``, the same pattern for every lane, each lane's valu
   of a node paired) against the same kernel one row at a time (``Symbolic.pair`` off), and
   against the loops over few points (``ldl._numeric`` on the entry-major copy), each pair
   alternated, the minimum of each; the factors compared bit for bit;
+* **crossover** (``--crossover``, none by default), ms per point: the factorisation (LDLᵀ, and
+  the LDU of the same matrices as for the chord model) and a one-right-hand-side solve of n
+  points, one point at a time against batched (``ldl.FEW_LANES`` set either way), alternated:
+  where ``FEW_LANES`` belongs;
 * **warm step**, ms per point: the RVE's warm step with tangent (P, Q and the 12-column
   tangents) for ``--points`` points (the same draw as ``bench_rve.py``), with the module's
   symmetric kernel switched between the two (all else the same), alternated, the median;
@@ -230,6 +235,48 @@ def few_points(sym, row, offset, rng, args) -> list:
     return out
 
 
+def crossover(sym, row, offset, rng, args) -> list:
+    """Where factorising one point at a time stops paying (``ldl.FEW_LANES``): for each
+    ``args.crossover`` batch size n, ``BatchedLDL`` (LDLᵀ, and the LDU of the same matrices, as
+    for the chord model) and a one-right-hand-side solve of all n (LDLᵀ), one point at a time (the
+    threshold set above n) and batched (set to 1), alternated, the minimum of each."""
+    keep = ldl.FEW_LANES
+    out = []
+    for n in args.crossover:
+        V = np.repeat(row, n, axis=0) * (1.0 + 1e-3 * rng.random((n, 1)))
+        rhs = rng.standard_normal((n, sym.n))
+        t = {(m, k): np.inf for m in ("one", "batched") for k in ("ldlt", "ldu", "solve")}
+        try:
+            for rep in range(args.repeats + 1):        # the first round compiles
+                for mode in (("one", "batched") if rep % 2 == 0 else ("batched", "one")):
+                    ldl.FEW_LANES = n + 1 if mode == "one" else 1
+                    lus = {}
+                    for kind, symmetric in (("ldlt", True), ("ldu", False)):
+                        t0 = time.perf_counter()
+                        lus[kind] = ldl.BatchedLDL(sym, V, offset, symmetric)
+                        dt = time.perf_counter() - t0
+                        if rep:
+                            t[mode, kind] = min(t[mode, kind], dt)
+                    t0 = time.perf_counter()
+                    lus["ldlt"].solve(rhs)
+                    if rep:
+                        t[mode, "solve"] = min(t[mode, "solve"], time.perf_counter() - t0)
+        finally:
+            ldl.FEW_LANES = keep
+        r = {"points": n}
+        for k in ("ldlt", "ldu", "solve"):
+            r[f"{k}_ms_per_point_one"] = 1e3 * t["one", k] / n
+            r[f"{k}_ms_per_point_batched"] = 1e3 * t["batched", k] / n
+            r[f"{k}_batched_over_one"] = t["batched", k] / t["one", k]
+        out.append(r)
+        print(f"  crossover, {n:4d} points, ms per point one at a time / batched: LDLT "
+              f"{r['ldlt_ms_per_point_one']:.3f} / {r['ldlt_ms_per_point_batched']:.3f}, LDU "
+              f"{r['ldu_ms_per_point_one']:.3f} / {r['ldu_ms_per_point_batched']:.3f}, solve "
+              f"{r['solve_ms_per_point_one']:.3f} / {r['solve_ms_per_point_batched']:.3f}",
+              flush=True)
+    return out
+
+
 def batch_sizes(m, state, want, args) -> list:
     """The same 60 points in batches of each ``args.split`` size, now and before (the baseline
     kernel, no padding): CPU seconds for all 60 (medians), each relative to the first size."""
@@ -272,9 +319,11 @@ def batch_sizes(m, state, want, args) -> list:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--lanes", type=int, nargs="+", default=[8, 15, 16, 30, 32, 45, 60, 64, 128])
-    ap.add_argument("--few", type=int, nargs="*", default=[1, 2, 4, 7],
+    ap.add_argument("--lanes", type=int, nargs="+", default=[12, 15, 16, 30, 32, 45, 60, 64, 128])
+    ap.add_argument("--few", type=int, nargs="*", default=[1, 2, 4, 7, 11],
                     help="batch sizes below FEW_LANES for the few-points part (none: skip)")
+    ap.add_argument("--crossover", type=int, nargs="*", default=[],
+                    help="batch sizes (at least 8) to time one point at a time against batched")
     ap.add_argument("--points", type=int, nargs="+", default=[30, 60])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--split", type=int, nargs="*", default=[60, 30, 15],
@@ -289,6 +338,9 @@ def main(argv=None) -> int:
     if any(not 1 <= n < ldl.FEW_LANES for n in args.few):
         ap.error(f"--few: expected batch sizes in [1, {ldl.FEW_LANES - 1}] (below the batched "
                  f"kernel's threshold), got {args.few}")
+    if any(n < 8 for n in args.crossover):
+        ap.error(f"--crossover: expected batch sizes of at least 8 (the batched solve's own "
+                 f"loops for fewer points are compiled in), got {args.crossover}")
     if any(not 1 <= n <= 60 for n in args.split):
         ap.error(f"--split: expected batch sizes in [1, 60] (of the same 60 points), got "
                  f"{args.split}")
@@ -309,6 +361,7 @@ def main(argv=None) -> int:
               f"{row_['ms_per_point']:.3f} ms per point ({row_['speedup']:.2f} x), same bits "
               f"{same}", flush=True)
     few = few_points(sym, row, offset, rng, args)
+    cross = crossover(sym, row, offset, rng, args)
     warm = []
     current = ldl._numeric_fused
     for n in args.points:
@@ -338,6 +391,7 @@ def main(argv=None) -> int:
         print(f"factorisation, 30 points per batch: {f30[0]['speedup']:.2f} x")
     save_record("bench_ldl", args, load0, {"n": int(sym.n), "nnz_L": int(sym.nnz_L),
                                            "factorisation": fac, "few_points": few,
+                                           "crossover": cross,
                                            "warm_step": warm,
                                            "batch_size": split})
     return 0

@@ -5,6 +5,7 @@ Usage::
 
     python benchmarks/bench_sweeps.py [--fibrils 500] [--mesh 3 5] [--steps 10]
                                       [--extension 1.5] [--repeats 1] [--parts replay hard]
+                                      [--kernels now unpaired nostop before]
                                       [--tag TAG] [--no-write]
 
 What it measures. On two ranks every rank solves half of a sweep's points, so its batches are
@@ -19,21 +20,23 @@ separates that cost from the two processes slowing each other:
 2. **Replay**, one process, one core: each sweep (a call of more than one point) is solved
    **whole** (one batch, as on one rank) and in **halves** (its points split in two by index,
    one batch each, one after the other: the two ranks' work without their contention), with
-   the kernels **now**, **nostop** (the shift search factorising every try to the end:
+   the kernels (``--kernels``, default all) **now**, **unpaired** (the one-point
+   factorisation one row at a time, without ``ldl.Symbolic.pair``, and ``ldl.FEW_LANES`` 8, as
+   before the row pairs), **nostop** (the shift search factorising every try to the end:
    ``equilibrium.SHIFT_SEARCH_STOPS`` off) and **before** (that, and ``ldl.BatchedLDL`` for
-   fewer than ``ldl.FEW_LANES`` points as it was: the entry-major copy and the loops over few
-   points of ``ldl._numeric``; the solves on the lanes' copied factors by ``ldl._solve``; the
-   same bits, tested). The six are alternated per sweep (the order reversed every other
-   sweep); wall seconds
-   (``time.perf_counter``) summed over the sweeps, the minimum over ``--repeats``.
+   fewer than 8 points as before the one-point kernels: the entry-major copy and the loops
+   over few points of ``ldl._numeric``; the solves on the lanes' copied factors by
+   ``ldl._solve``; the same bits, tested). The variants are alternated per sweep (the order
+   reversed every other sweep); wall seconds (``time.perf_counter``) summed over the sweeps,
+   the minimum over ``--repeats``.
 3. The factorisation's seconds by the number of points factorised together (now, whole and
    halves): where the tail's cost sits.
 4. **Hard points** (``--parts hard``): the three slowest points of the two sweeps with the most
-   iterations, alone, with the shift search's stop and without (the same iterations and bits
-   expected), and where the first non-positive pivot of each failing one-point try came.
+   iterations, alone, now, without the row pairs, and without the shift search's stop (the
+   same iterations and bits expected), and where the first non-positive pivot of each failing one-point try came.
 
-Prints ``halves / whole: N.NN x`` (the cost of splitting a sweep, now), ``nostop / now`` and
-``before / now`` for each split, and the factorisation table; writes ``benchmarks/results/bench_sweeps-<date>[-TAG].json``
+Prints ``halves / whole: N.NN x`` (the cost of splitting a sweep, now), ``<variant> / now``
+for each split, and the factorisation table; writes ``benchmarks/results/bench_sweeps-<date>[-TAG].json``
 with the machine information.
 """
 from __future__ import annotations
@@ -82,9 +85,22 @@ def _solve_lanes_before(q, Lp, Li, Lx, Ux, Dinv, lanes, rhs, out):
                np.ascontiguousarray(Dinv[:, lanes]), rhs, out)
 
 
-#: the kernel variants: as they are; the shift search factorising to the end
-#: (``equilibrium.SHIFT_SEARCH_STOPS`` off); and the few-points kernels as before as well
-KERNELS = ("now", "nostop", "before")
+def _numeric_lanes_unpaired(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo,
+                            pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot, run_len, pair,
+                            *rest):
+    """``ldl._numeric_lanes`` without the row pairs (``pair`` all False: one row at a time)."""
+    _numeric_lanes_unpaired.kernel(vals, rows, offset, nd, shift, up_ptr, up_idx, pos_up, pos_lo,
+                                   pos_diag, Lp, Li, sched_ptr, sched_col, sched_slot, run_len,
+                                   np.zeros_like(pair), *rest)
+
+
+#: the kernel variants: as they are; without the one-point kernel's row pairs and with
+#: ``ldl.FEW_LANES`` = 8 (the kernels before both); the shift search factorising to the end
+#: (``equilibrium.SHIFT_SEARCH_STOPS`` off); and that, with the few-points kernels before the
+#: one-point kernels as well (and ``FEW_LANES`` = 8)
+KERNELS = ("now", "unpaired", "nostop", "before")
+#: ``ldl.FEW_LANES`` of the variants "unpaired" and "before"
+FEW_LANES_BEFORE = 8
 
 
 class Kernels:
@@ -98,16 +114,23 @@ class Kernels:
 
     def __enter__(self):
         from fe2_dolfinx.micro import equilibrium, ldl
-        self.saved = ldl._numeric_lanes, ldl._solve_lanes, equilibrium.SHIFT_SEARCH_STOPS
+        self.saved = (ldl._numeric_lanes, ldl._solve_lanes, ldl.FEW_LANES,
+                      equilibrium.SHIFT_SEARCH_STOPS)
         if self.which in ("nostop", "before"):
             equilibrium.SHIFT_SEARCH_STOPS = False
+        if self.which in ("unpaired", "before"):
+            ldl.FEW_LANES = FEW_LANES_BEFORE
+        if self.which == "unpaired":
+            _numeric_lanes_unpaired.kernel = ldl._numeric_lanes     # the compiled one
+            ldl._numeric_lanes = _numeric_lanes_unpaired
         if self.which == "before":
             ldl._numeric_lanes, ldl._solve_lanes = _numeric_lanes_before, _solve_lanes_before
         return self
 
     def __exit__(self, *exc):
         from fe2_dolfinx.micro import equilibrium, ldl
-        ldl._numeric_lanes, ldl._solve_lanes, equilibrium.SHIFT_SEARCH_STOPS = self.saved
+        (ldl._numeric_lanes, ldl._solve_lanes, ldl.FEW_LANES,
+         equilibrium.SHIFT_SEARCH_STOPS) = self.saved
         return False
 
 
@@ -152,12 +175,12 @@ def _bin(n: int) -> int:
     return next(b for b in LANE_BINS + (10 ** 9,) if n <= b)
 
 
-def replay(model, calls, repeats: int) -> dict:
+def replay(model, calls, repeats: int, kernels=KERNELS) -> dict:
     """The four variants' seconds per sweep (minimum over repeats) and the factorisation's
     seconds by points factorised together (now)."""
     from fe2_dolfinx.micro import ldl
     sweeps = [k for k, c in enumerate(calls) if c["kin"].n > 1]
-    variants = [(k, s) for k in KERNELS for s in ("whole", "halves")]
+    variants = [(k, s) for k in kernels for s in ("whole", "halves")]
     secs = {v: np.full(len(sweeps), np.inf) for v in variants}
     fac = collections.defaultdict(lambda: [0, 0.0])
     orig = ldl.BatchedLDL.__init__
@@ -207,9 +230,10 @@ def row_work(sym) -> np.ndarray:
 
 
 def hard_points(model, calls, repeats: int = 2) -> list:
-    """The shift search's stop on the slowest points: the three slowest points of each of the
-    two sweeps with the most iterations, solved alone with the stop and without (alternated,
-    the minimum of ``repeats``); iterations and P, dP/dF compared bit for bit; and, without
+    """The slowest points: the three slowest points of each of the two sweeps with the most
+    iterations, solved alone now, without the one-point kernel's row pairs, and without the
+    shift search's stop (alternated, the minimum of ``repeats``); iterations and P, dP/dF
+    compared bit for bit; and, without
     the stop, the one-point factorisations that were not positive definite and where their
     first non-positive pivot came (share of the factorisation's row updates done by then)."""
     from fe2_dolfinx.micro import ldl
@@ -234,26 +258,28 @@ def hard_points(model, calls, repeats: int = 2) -> list:
             c = calls[k]
             idx = np.argsort(-c["iterations"], kind="stable")[:3]
             kin, st = c["kin"].take(idx), c["state"].take(idx)
-            t, r = {"now": np.inf, "nostop": np.inf}, {}
+            hk = ("now", "unpaired", "nostop")
+            t, r = {v: np.inf for v in hk}, {}
             for rep in range(repeats):
-                for kern in (("now", "nostop") if rep % 2 == 0 else ("nostop", "now")):
+                for kern in (hk if rep % 2 == 0 else hk[::-1]):
                     census["on"] = kern == "nostop" and rep == 0
                     with Kernels(kern):
                         t0 = time.perf_counter()
                         r[kern] = model.evaluate(kin, st, c["want"])
                         t[kern] = min(t[kern], time.perf_counter() - t0)
                     census["on"] = False
-            a, b = r["now"], r["nostop"]
+            a = r["now"]
+            same = {f: all(np.array_equal(getattr(a, f), getattr(r[v], f)) for v in hk[1:])
+                    for f in ("iterations", "P", "dPdF")}
             row = {"call": k, "iterations": [int(i) for i in a.iterations],
-                   "same_iterations": bool(np.array_equal(a.iterations, b.iterations)),
-                   "same_P": bool(np.array_equal(a.P, b.P)),
-                   "same_dPdF": bool(np.array_equal(a.dPdF, b.dPdF)),
-                   "stop_s": t["now"], "nostop_s": t["nostop"]}
+                   "same_iterations": bool(same["iterations"]), "same_P": bool(same["P"]),
+                   "same_dPdF": bool(same["dPdF"]), "stop_s": t["now"],
+                   "unpaired_s": t["unpaired"], "nostop_s": t["nostop"]}
             out.append(row)
-            print(f"  hard points of sweep {k} (iterations {row['iterations']}): with the stop "
-                  f"{t['now']:.2f} s, without {t['nostop']:.2f} s; same iterations "
-                  f"{row['same_iterations']}, same P {row['same_P']}, same dP/dF "
-                  f"{row['same_dPdF']}", flush=True)
+            print(f"  hard points of sweep {k} (iterations {row['iterations']}): now "
+                  f"{t['now']:.2f} s, without the row pairs {t['unpaired']:.2f} s, without the "
+                  f"stop {t['nostop']:.2f} s; same iterations {row['same_iterations']}, same P "
+                  f"{row['same_P']}, same dP/dF {row['same_dPdF']}", flush=True)
     finally:
         ldl.BatchedLDL.__init__ = orig
     f = np.array(census["first"])
@@ -278,11 +304,15 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", nargs="+", choices=("replay", "hard"), default=["replay", "hard"],
                     help="replay: every sweep in the six variants; hard: the slowest points "
                          "with and without the shift search's stop")
+    ap.add_argument("--kernels", nargs="+", choices=KERNELS, default=list(KERNELS),
+                    help="the variants replayed ('now' first: the others are relative to it)")
     ap.add_argument("--tag", default="")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error(f"--repeats: expected at least 1, got {args.repeats}")
+    if args.kernels[0] != "now" or len(set(args.kernels)) != len(args.kernels):
+        ap.error(f"--kernels: expected 'now' first and no variant twice, got {args.kernels}")
     from benchmarks._record import save_record
     load0 = os.getloadavg()
     print(f"capture: scene 2, {args.fibrils} fibrils, mesh {args.mesh[0]} x {args.mesh[1]}, "
@@ -296,17 +326,18 @@ def main(argv=None) -> int:
     if "replay" not in args.parts:
         save_record("bench_sweeps", args, load0, {"hard_points": hard})
         return 0
-    rep = replay(model, calls, args.repeats)
+    kern = args.kernels
+    rep = replay(model, calls, args.repeats, kern)
     tot = {f"{a}_{b}": float(np.sum(v)) for (a, b), v in rep["seconds"].items()}
-    split = {k: tot[f"{k}_halves"] / tot[f"{k}_whole"] for k in KERNELS}
+    split = {k: tot[f"{k}_halves"] / tot[f"{k}_whole"] for k in kern}
     ratios = {f"{k}_over_now": {s: tot[f"{k}_{s}"] / tot[f"now_{s}"] for s in ("whole", "halves")}
-              for k in KERNELS[1:]}
+              for k in kern[1:]}
     print(f"summed over {len(rep['sweeps'])} sweeps: "
           + "; ".join(f"{k} whole {tot[k + '_whole']:.1f} s, halves {tot[k + '_halves']:.1f} s"
-                      for k in KERNELS))
+                      for k in kern))
     print(f"halves / whole: {split['now']:.2f} x ("
-          + ", ".join(f"{k}: {split[k]:.2f} x" for k in KERNELS[1:]) + ")")
-    for k in KERNELS[1:]:
+          + ", ".join(f"{k}: {split[k]:.2f} x" for k in kern[1:]) + ")")
+    for k in kern[1:]:
         r = ratios[f"{k}_over_now"]
         print(f"{k} / now: whole {r['whole']:.2f} x, halves {r['halves']:.2f} x")
     table = []

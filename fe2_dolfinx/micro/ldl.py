@@ -29,9 +29,15 @@ from numba import njit
 
 __all__ = ["Symbolic", "BatchedLDL"]
 
-#: below this many points in a batch the loops over a column's entries run innermost (the
-#: vectorised loops over points cost a call per entry, too much for a few points; measured)
-FEW_LANES = 8
+#: below this many points a batch is factorised one point at a time by the scalar kernels
+#: (:func:`_numeric_lanes`); from it on, by the kernels vectorised over points, whose cost per
+#: call is mostly per entry of L (a call each) and too much for a few points. The crossover,
+#: measured at 500 fibrils (``benchmarks/bench_ldl.py --crossover``): LDLᵀ even at 12
+#: points, LDU at 10
+FEW_LANES = 12
+#: below this many points the solves run one point at a time (:func:`_solve_lanes`), from it
+#: on vectorised over points (even at 8-9 points, measured likewise)
+FEW_SOLVE = 8
 #: batches of FEW_LANES points or more are padded to a multiple of this many lanes (copies of
 #: the first point's matrix): the vectorised loops over points then have no scalar remainder
 #: (LLVM's vector loop takes 16 doubles per pass here and runs the rest lane by lane: a batch of
@@ -725,7 +731,7 @@ def _solve(q, Lp, Li, Lx, Ux, Dinv, rhs, out):
         for p in range(k):
             for r in range(m):
                 y[i, r, p] = rhs[p, qi, r]
-    few = k < FEW_LANES
+    few = k < FEW_SOLVE
     for c in range(n):
         if few:
             for r in range(m):
@@ -888,7 +894,7 @@ class BatchedLDL:
         """Solve A x = rhs for the points ``lanes`` (default all): rhs (k, n) or (k, n, m)."""
         shape = rhs.shape
         k = self.npts if lanes is None else len(lanes)
-        if k < FEW_LANES:       # one point at a time, on the factors in place
+        if k < FEW_SOLVE:       # one point at a time, on the factors in place
             sel = (np.arange(k, dtype=np.int64) if lanes is None
                    else np.ascontiguousarray(lanes, dtype=np.int64))
             m = 1 if rhs.ndim == 2 else rhs.shape[2]

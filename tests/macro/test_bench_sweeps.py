@@ -21,12 +21,14 @@ def test_a_short_path_is_captured_and_replayed(capsys, load_benchmark):
     assert "halves / whole:" in out and "before / now: whole" in out, out
     assert "factorisation, now, halves: <= " in out, out
     assert "hard points of sweep" in out and "same P True, same dP/dF True" in out, out
+    assert "unpaired / now: whole" in out, out
     assert (ldl._numeric_lanes, ldl._solve_lanes) == saved
 
 
 def test_the_kernels_before_give_the_same_factors(load_benchmark):
-    """The benchmark's 'before' side (the loops over few points) factorises and solves a few
-    points of a real RVE bit for bit as the kernels now (shifted, a subset of lanes solved)."""
+    """The benchmark's 'unpaired' and 'before' sides (one row at a time; the loops over few
+    points) factorise and solve a few points of a real RVE bit for bit as the kernels now
+    (shifted, a subset of lanes solved)."""
     from fe2_dolfinx.micro import ldl
     from fe2_dolfinx.micro.clean import clean_network
     from fe2_dolfinx.micro.generate import generate_network
@@ -42,10 +44,11 @@ def test_the_kernels_before_give_the_same_factors(load_benchmark):
     shift = np.array([1.0, 0.0, 2.5, 1.0, 0.5])
     rhs = rng.standard_normal((3, sym.n, 2))
     got = {}
-    for which in ("now", "before"):
+    for which in ("now", "unpaired", "before"):
         with b.Kernels(which):
             lu = ldl.BatchedLDL(sym, K, 0, True, rows=np.array([4, 0, 2, 1, 3]), shift=shift)
             got[which] = (lu.Lx.copy(), lu.D.copy(), lu.pivot_scale.copy(),
                           lu.solve(rhs, np.array([3, 0, 4])))
-    for a, c in zip(got["now"], got["before"]):
-        assert np.array_equal(a, c)
+    for other in ("unpaired", "before"):
+        for a, c in zip(got["now"], got[other]):
+            assert np.array_equal(a, c)

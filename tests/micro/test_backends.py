@@ -225,8 +225,11 @@ def test_few_points_kernel_is_the_loop_one(rotation):
             assert same(lu.Ux, Ux)
         assert np.array_equal(lu.pivot_scale, np.abs(T[sym.pos_diag]))
         _check_few_solves(lu, sym, np.arange(k), k)
-    # a few lanes of a batch of 9 (the vectorised factorisation; the solves one at a time)
-    lu = ldl.BatchedLDL(sym, K, 0, symmetric, rows=np.array([0, 1, 2, 3, 5, 6, 7, 8, 4]))
+    # a few lanes of a batch of FEW_LANES + 1 (the 9 points, some twice: the vectorised
+    # factorisation; the solves one at a time)
+    lu = ldl.BatchedLDL(sym, K, 0, symmetric,
+                        rows=np.resize([0, 1, 2, 3, 5, 6, 7, 8, 4], ldl.FEW_LANES + 1))
+    assert lu.lanes > lu.npts                        # padded: the vectorised kernels
     _check_few_solves(lu, sym, np.array([7, 2, 8, 5]), 4)
 
 
@@ -260,11 +263,12 @@ def test_a_stopped_factorisation_gives_the_same_verdicts(rotation):
     rhs = np.random.default_rng(1).standard_normal((4, sym.n))
     X, Xs = full.solve(rhs), stop.solve(rhs)
     assert np.array_equal(X[ok], Xs[ok]) and np.all(np.isnan(Xs[~ok]))
-    # many points: no stop
-    rows9 = np.arange(9)
-    sh9 = np.resize(shift, 9)
-    big = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows9, shift=sh9, stop_tol=PIVOT_TOL)
-    ref = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows9, shift=sh9)
+    # many points (the 9 points, some twice): no stop
+    nb = ldl.FEW_LANES + 1
+    rows_b = np.arange(nb) % 9
+    sh_b = np.resize(shift, nb)
+    big = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows_b, shift=sh_b, stop_tol=PIVOT_TOL)
+    ref = ldl.BatchedLDL(sym, K, 0, symmetric, rows=rows_b, shift=sh_b)
     assert not big.stopped.any()
     assert np.array_equal(big.negative_pivots(), ref.negative_pivots())
 
@@ -475,7 +479,7 @@ def test_padded_lanes_change_no_bit(rotation):
     lu = ldl.BatchedLDL(sym, K, 0, sym_ok)
     assert lu.lanes == 32 and lu.Lx.shape[1] == 19
     rhs = np.random.default_rng(4).normal(size=(19, sym.n, 3))
-    sub = [1, 2, 4, 7, 8, 11, 13, 16, 17]          # >= FEW_LANES: the vectorised solve
+    sub = [1, 2, 4, 7, 8, 11, 13, 16, 17]          # >= FEW_SOLVE: the vectorised solve
     X, Xs = lu.solve(rhs), lu.solve(rhs[sub], lanes=sub)
     for p in (0, 5, 18):
         # point p alone, with 15 other points of the batch beside it: 16 lanes, no padding
