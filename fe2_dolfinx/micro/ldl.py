@@ -582,7 +582,7 @@ def _one_fused(T, up_ptr, up_idx, pos_up, pos_diag, Lp, Li, sched_ptr, sched_col
     """LDLᵀ of one symmetric matrix, scalar: T (n_data,) its data; z, y (n,) zeros (left zero);
     Lx (nnz_L,), D, Dinv (n,) outputs. The supernode runs fused as in :func:`_numeric_fused`,
     each column's entries held in registers, and the rows ``pair`` (:func:`_row_pairs`)
-    factorised two at a time, each entry of L loaded once for both (1.4 x faster at 500
+    factorised two at a time, each entry of L loaded once for both (1.35-1.38 x faster at 500
     fibrils, ``benchmarks/bench_ldl.py --few``). Per row, the operations and their order are
     those of :func:`_numeric`'s loops for few points (the same bits, tested).
 
