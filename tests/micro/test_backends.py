@@ -205,7 +205,8 @@ def test_few_points_kernel_is_the_loop_one(rotation):
     b = topo.blocks["ii"]
     r = np.repeat(np.arange(topo.nf), np.diff(b["indptr"]))
     K[4, (r == 7) | (b["indices"] == 7)] = 0.0       # point 4: row and column 7 zero
-    for rows in ([3], [4, 0], [8, 1, 4, 6, 2, 5, 0]):
+    for rows in ([3], [4, 0], [8, 1, 4, 6, 2, 5, 0],
+                 np.resize([7, 2, 4, 0, 8], ldl.FEW_LANES - 1)):    # the most one at a time
         rows = np.array(rows)
         assert len(rows) < ldl.FEW_LANES
         shift = np.where(np.arange(len(rows)) % 2 == 1, 0.37, 0.0)
