@@ -118,8 +118,9 @@ def _cache_warm() -> bool:
     from . import kernels, ldl
     try:
         return all(bool(f._cache._cache_file._load_index())      # {} when absent or stale
-                   for f in (kernels.assemble, kernels.step_scale, ldl._numeric, ldl._solve,
-                             ldl._numeric_lanes, ldl._solve_lanes))
+                   for f in (kernels.assemble, kernels.step_scale, ldl._numeric,
+                             ldl._numeric_fused, ldl._solve, ldl._numeric_lanes,
+                             ldl._solve_lanes, ldl._row_pairs))
     except Exception:       # a numba without these internals: judge by the files alone
         d = Path(_numba_state["cache_dir"])
         return any(d.rglob("*kernels*.nbi")) and any(d.rglob("*ldl*.nbi"))
@@ -151,17 +152,20 @@ def warm_up() -> float:
     from .protocol import Kinematics, Want
     from .rve import NetworkRVE
 
+    from .ldl import FEW_LANES
+
     t0 = time.perf_counter()
     net, _ = clean_network(generate_network(30, 0.0, 0.0, 1), merge_tol=1e-3)
-    F = np.array([np.diag([1.02, 0.99])] * 9)
-    H = np.zeros((9, 2, 2, 2))
+    many = FEW_LANES + 1
+    F = np.array([np.diag([1.02, 0.99])] * many)
+    H = np.zeros((many, 2, 2, 2))
     H[:, 0, 0, 1] = H[:, 0, 1, 0] = 0.01
     for rotation in ("energy", "chord"):
         m = NetworkRVE(net, angular=AngularSpring(K=0.05), rotation=rotation, backend="numba",
                        averaging_length=0.1)
-        # 9 points: the vectorised loops of the factorisation; 1 point: the few-points
-        # kernels (one point at a time)
-        for n in (9, 1):
+        # FEW_LANES + 1 points: the vectorised loops of the factorisation and the solves;
+        # 1 point: the few-points kernels (one point at a time)
+        for n in (many, 1):
             m.evaluate(Kinematics(F[:n], H[:n]), m.initial_state(n), Want(tangent=True, Q=True))
     return time.perf_counter() - t0
 
