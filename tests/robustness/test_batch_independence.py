@@ -8,7 +8,7 @@ same alone, in one batch of 12 and in batches of 8 + 4 and 5 + 7.
 
 The stability verdict must be identical with both backends. P: bit for bit with the numpy
 reference; the compiled backend (numba) rounds a point differently in its vectorised loops
-over points (batches of 8 or more) than alone: measured 6e-13 relative here, so P is compared
+over points (batches of ``ldl.FEW_LANES`` = 12 or more: here the batch of 12) than alone: measured 6e-13 relative here, so P is compared
 to 1e-11 relative (about 50x that, 5e4 machine epsilons). (Before the pivot threshold of the
 LDLᵀ verdict, ``PIVOT_TOL``, that round-off also flipped the verdict of 1 of 12 points here. The
 floppy pivots here reach 7e-13 of their own row's diagonal, and a threshold of 1e-13 of it still
