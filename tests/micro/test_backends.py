@@ -290,6 +290,37 @@ def test_row_pairs_share_their_schedule():
         assert np.array_equal(rl[sp[j + 1]:sp[j + 2] - 1], rl[sp[j]:sp[j + 1]])
 
 
+def test_paired_rows_stop_where_single_rows_stop():
+    """The one-point LDLᵀ with its rows paired gives bitwise the factorisation with one row at
+    a time (``Symbolic.pair`` off), also where it stops (``stop_tol``) or meets a zero pivot:
+    shifts from well below the smallest eigenvalue to above put the first non-positive pivot
+    at many rows, among them the first and the second row of pairs."""
+    from fe2_dolfinx.micro import ldl
+    from fe2_dolfinx.micro.equilibrium import PIVOT_TOL
+    net = generated(60, seed=2)
+    x = _perturbed(net, 1, 3e-4, seed=5, F=np.diag([1.02, 0.98]))
+    topo, mechs, K = _factor_pair(net, "energy", x)
+    sym = topo.ldl_symbolic
+    single = ldl.Symbolic.__new__(ldl.Symbolic)
+    single.__dict__.update(sym.__dict__)
+    single.pair = np.zeros_like(sym.pair)
+    d = np.abs(K[0, topo.diag_ii])
+    shifts = -np.geomspace(1e-6, 1.0, 40) * d.max()
+    first = set()
+    for sh in np.concatenate([shifts, [0.0]]):
+        a = ldl.BatchedLDL(sym, K, 0, True, shift=np.array([sh]), stop_tol=PIVOT_TOL)
+        b = ldl.BatchedLDL(single, K, 0, True, shift=np.array([sh]), stop_tol=PIVOT_TOL)
+        assert np.array_equal(a.stopped, b.stopped) and np.array_equal(a.singular, b.singular)
+        assert np.array_equal(a.D, b.D, equal_nan=True)
+        assert np.array_equal(a.Dinv, b.Dinv, equal_nan=True)
+        if a.stopped[0]:
+            first.add(int(np.flatnonzero(np.isnan(a.D[:, 0]))[0]))
+        else:
+            assert np.array_equal(a.Lx, b.Lx)
+    k = np.flatnonzero(sym.pair)
+    assert first & set(k.tolist()) and first & set((k + 1).tolist())    # both rows of pairs
+
+
 def _check_few_solves(lu, sym, lanes, k):
     """Below FEW_LANES right-hand sides the solves run one point at a time on the factors in
     place (``ldl._solve_lanes``): bitwise the loops over few points of ``ldl._solve`` on the
