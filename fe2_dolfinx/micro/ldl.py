@@ -886,6 +886,7 @@ class BatchedLDL:
         else:
             self.pivot_scale = np.zeros((sym.n, npts))
         self.singular = singular[:npts]
+        self._void = self.singular | self.stopped       # no solution: NaN in every solve
         # the factors of the batch's own points (views without the padding)
         self.Lx, self.Ux = self._Lx[:, :npts], self._Ux[:, :npts]
         self.D, self.Dinv = self._D[:, :npts], self._Dinv[:, :npts]
@@ -903,7 +904,7 @@ class BatchedLDL:
             if self.n and k:
                 _solve_lanes(self.sym.q, self.sym.Lp, self.sym.Li, self._Lx, self._Ux,
                              self._Dinv, sel, r, out)
-            out[self.singular[sel] | self.stopped[sel]] = np.nan
+            out[self._void[sel]] = np.nan
             return out.reshape(shape)
         if lanes is None or (len(lanes) == self.npts and np.array_equal(lanes, np.arange(self.npts))):
             lanes = slice(None)
@@ -925,7 +926,7 @@ class BatchedLDL:
         if self.n and k:
             _solve(self.sym.q, self.sym.Lp, self.sym.Li, Lx, Ux, Dinv, r, out)
         out = out[:k]
-        out[self.singular[lanes]] = np.nan
+        out[self._void[lanes]] = np.nan
         return out.reshape(shape)
 
     def negative_pivots(self) -> np.ndarray:

@@ -264,6 +264,15 @@ def test_a_stopped_factorisation_gives_the_same_verdicts(rotation):
     rhs = np.random.default_rng(1).standard_normal((4, sym.n))
     X, Xs = full.solve(rhs), stop.solve(rhs)
     assert np.array_equal(X[ok], Xs[ok]) and np.all(np.isnan(Xs[~ok]))
+    # FEW_LANES - 1 points (one at a time, so the stop applies), solved together by the
+    # vectorised solve (FEW_SOLVE points or more): the stopped ones are NaN there too
+    nm = ldl.FEW_LANES - 1
+    assert nm >= ldl.FEW_SOLVE
+    mid = ldl.BatchedLDL(sym, K, 0, symmetric, rows=np.arange(nm) % 9,
+                         shift=np.resize(shift, nm), stop_tol=PIVOT_TOL)
+    assert mid.stopped.any() and not mid.stopped.all()
+    Xm = mid.solve(np.random.default_rng(2).standard_normal((nm, sym.n)))
+    assert np.all(np.isnan(Xm[mid.stopped])) and np.all(np.isfinite(Xm[~mid.stopped]))
     # many points (the 9 points, some twice): no stop
     nb = ldl.FEW_LANES + 1
     rows_b = np.arange(nb) % 9
